@@ -1,0 +1,1 @@
+"""dualstage_ros."""
