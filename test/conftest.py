@@ -7,6 +7,7 @@ alive is killed and reported as a failure of the test run.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import sys
 from collections.abc import Iterator
@@ -40,10 +41,8 @@ def _no_process_left_behind() -> Iterator[None]:
     me = psutil.Process()
     left = [p for p in me.children(recursive=True) if p.is_running()]
     for p in left:
-        try:
+        with contextlib.suppress(psutil.NoSuchProcess):
             p.kill()
-        except psutil.NoSuchProcess:
-            pass
     names = []
     for p in left:
         try:
