@@ -58,8 +58,8 @@ class ParamSpec:
         if self.type == "str":
             return "a string"
         lo, hi = self.lo, self.hi
-        kind = "integer" if self.type == "int" else "finite value"
-        prefix = "finite values" if self.type == "float_array" else f"a {kind}"
+        kind = "an integer" if self.type == "int" else "a finite value"
+        prefix = "finite values" if self.type == "float_array" else kind
         if self.type == "float_array":
             prefix = "a list of finite values"
         if lo is None and hi is None:
