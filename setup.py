@@ -20,9 +20,8 @@ setup(
     zip_safe=True,
     maintainer="dualstage_ros developers",
     maintainer_email="dualstage-ros@example.com",
-    description="Robust time-optimal control of coarse/fine dual-stage servos (PCSMC) for ROS 2 Jazzy",
+    description="Robust time-optimal coarse/fine dual-stage servo control (PCSMC) for ROS 2 Jazzy",
     license="Apache-2.0",
-    tests_require=["pytest"],
     entry_points={
         "console_scripts": [
             "dualstage = dualstage_ros.cli:main",
