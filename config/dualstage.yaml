@@ -1,1 +1,109 @@
-test: v1
+# dualstage_ros: the one configuration of the nodes (ros2 run ... --ros-args --params-file) and
+# of the offline simulator (dualstage simulate --config). SI units; inputs u normalized to [-1, 1].
+# Values: the paper (section 6): a1 = 2.146 1/s, b1 = 10.93 m/s^2 (coarse), a2 = 2.695 1/s,
+# b2 = 40.97 m/s^2 (fine), lambda1 = P1 = 100 rad/s, lambda = P = 500 rad/s, a 5 mm move.
+# Choices not in the paper (evidence in docs/simulation.md):
+#   control_rate_hz = 5000: lambda*dt = 0.1 rad/sample (the discrete bound is lambda*dt < 1);
+#     the 5 mm move tracks within ~2 um without input saturation (1 kHz: 20 um, 15 % saturated).
+#   observer.q_cutoff_hz = 300: Q(s) corner ~4x the end-point bandwidth (80 Hz), so the observer
+#     follows the 10-15 Hz disturbances (50 Hz: ~4 um residual error after the move, 300 Hz: ~1 um).
+#   null_motion.kp = 10000, kd = 63: restoring bandwidth sqrt(c kp) = 294 rad/s (c = b1 b2/(b1+b2)),
+#     damping 0.93: max |y2| on the move 8.1 um without null motion, 4.9 um with kp = 1000, 2.3 um
+#     here, with the end-point error unchanged (max 2.0 -> 1.7 um).
+#   alpha = 0.9: the reference leaves the feedback 10 % of the input (ERRATA.md).
+# Every line: description; allowed range [unit]. Node-only parameters (mode, real_time_factor, ...)
+# are declared by the nodes; the `dualstage` key holds offline-only run options.
+
+/**:
+  ros__parameters:
+    control_rate_hz: 5000.0  # control rate of the whole loop; a finite value in [1, 1e+06] [Hz]
+    nominal:
+      coarse:
+        a: 2.146  # viscous pole B_e/J_e of the stage; a finite value > 0 [1/s]
+        b: 10.93  # acceleration at full normalized input p*T/J_e; a finite value > 0 [m/s^2]
+      fine:
+        a: 2.695  # viscous pole B_e/J_e of the stage; a finite value > 0 [1/s]
+        b: 40.97  # acceleration at full normalized input p*T/J_e; a finite value > 0 [m/s^2]
+
+trajectory_generator:
+  ros__parameters:
+    alpha: 0.9  # derating of the input bound for the reference: |u| <= alpha (1 = time-optimal); a finite value in (0, 1]
+    start_position_m: 0.0  # reference position at rest before the first move; a finite value [m]
+    targets_m: [0.005]  # targets reached one after the other (each rest-to-rest); a list of finite values [m]
+    dwell_s: 0.0  # rest between consecutive queued moves; a finite value >= 0 [s]
+
+pcsmc_controller:
+  ros__parameters:
+    lambda_coarse: 100.0  # coarse sliding-surface bandwidth lambda_1; a finite value in (0, 100000] [rad/s]
+    p_coarse: 100.0  # coarse reaching gain P_1; a finite value in (0, 100000] [rad/s]
+    lambda_end: 500.0  # end-point sliding-surface bandwidth lambda; a finite value in (0, 100000] [rad/s]
+    p_end: 500.0  # end-point reaching gain P; a finite value in (0, 100000] [rad/s]
+    mode: dual  # controller structure; one of 'dual', 'coarse_only'
+    velocity_source: auto  # velocity used by the controller: measured if present, measured (required) or estimated; one of 'auto', 'measured', 'estimated'
+    on_unstable: error  # gains outside the discrete-time stability bound: refuse, warn loudly, or accept; one of 'error', 'warn', 'ignore'
+    stability_gain_tolerance: 0.3  # relative error of the plant gains b_j the stability check must tolerate (checked at b_j * (1 +- tol), both stages); a finite value in [0, 0.9]
+    observer:
+      enabled: true  # compensate the estimated perturbation Psi_hat (eq 27); true or false
+      q_cutoff_hz: 300.0  # corner frequency of each first-order section of the observer low-pass Q(s); a finite value in (0, 100000] [Hz]
+      q_order: 1  # number of cascaded first-order sections of Q(s); 0 = none; an integer in [0, 4]
+    null_motion:
+      enabled: true  # add the dynamically consistent null motion u_n (eq 29); true or false
+      kp: 10000.0  # null-motion stiffness on the fine position; a finite value in [0, 1e+09] [1/m]
+      kd: 63.0  # null-motion damping on the fine velocity; a finite value in [0, 1e+07] [s/m]
+      y2_ref_m: 0.0  # neutral position of the fine stage (relative to the carriage); a finite value in [-1, 1] [m]
+
+stage_simulator:
+  ros__parameters:
+    coarse:
+      a: 2.146  # viscous pole B_e/J_e of the stage; a finite value > 0 [1/s]
+      b: 10.93  # acceleration at full normalized input p*T/J_e; a finite value > 0 [m/s^2]
+    fine:
+      a: 2.695  # viscous pole B_e/J_e of the stage; a finite value > 0 [1/s]
+      b: 40.97  # acceleration at full normalized input p*T/J_e; a finite value > 0 [m/s^2]
+    fine_stroke_m: 0.0005  # fine stage stroke: hard stops at +-fine_stroke_m relative to the carriage; a finite value in (0, 1] [m]
+    y1_initial_m: 0.0  # initial coarse position; a finite value in [-1000, 1000] [m]
+    y2_initial_m: 0.0  # initial fine position relative to the carriage; a finite value in [-1, 1] [m]
+    substeps: 2  # integration sub-steps per control period (nonlinear terms per sub-step); an integer in [1, 1000]
+    perturbation:
+      enabled: true  # apply the perturbation set (false: ideal plant); true or false
+      coarse:
+        friction:
+          coulomb: 0.03  # Coulomb friction level F_c (normalized input); a finite value in [0, 1]
+          stribeck: 0.0  # extra break-away (static) friction F_s above Coulomb at zero velocity; 0 = no Stribeck; a finite value in [0, 1]
+          stribeck_velocity_mps: 0.0005  # Stribeck velocity v_s of the exp(-(v/v_s)^2) decay; a finite value > 0 [m/s]
+          viscous: 0.05  # viscous friction k_v beyond the nominal damping a (normalized input per m/s); a finite value in [0, 1000] [s/m]
+        step:
+          amplitude: 0.04  # step amplitude A_s (normalized input); a finite value in [-1, 1]
+          time_s: 0.02  # time the step starts t_s; a finite value >= 0 [s]
+          duration_s: 0.0  # how long the step lasts T_s; 0 = for ever (a plain step); a finite value >= 0 [s]
+        sine:
+          amplitude: 0.02  # sine amplitude A_w (normalized input); a finite value in [-1, 1]
+          frequency_hz: 15.0  # sine frequency f_w; a finite value in [0, 1e+06] [Hz]
+          phase_rad: 0.0  # sine phase phi_w at t = 0; a finite value in [-1000, 1000] [rad]
+      fine:
+        friction:
+          coulomb: 0.02  # Coulomb friction level F_c (normalized input); a finite value in [0, 1]
+          stribeck: 0.0  # extra break-away (static) friction F_s above Coulomb at zero velocity; 0 = no Stribeck; a finite value in [0, 1]
+          stribeck_velocity_mps: 0.0005  # Stribeck velocity v_s of the exp(-(v/v_s)^2) decay; a finite value > 0 [m/s]
+          viscous: 0.05  # viscous friction k_v beyond the nominal damping a (normalized input per m/s); a finite value in [0, 1000] [s/m]
+        step:
+          amplitude: -0.08  # step amplitude A_s (normalized input); a finite value in [-1, 1]
+          time_s: 0.06  # time the step starts t_s; a finite value >= 0 [s]
+          duration_s: 0.0  # how long the step lasts T_s; 0 = for ever (a plain step); a finite value >= 0 [s]
+        sine:
+          amplitude: 0.05  # sine amplitude A_w (normalized input); a finite value in [-1, 1]
+          frequency_hz: 10.0  # sine frequency f_w; a finite value in [0, 1e+06] [Hz]
+          phase_rad: 0.0  # sine phase phi_w at t = 0; a finite value in [-1000, 1000] [rad]
+    encoder:
+      resolution_m: 0.0  # position quantization step of both encoders; 0 = ideal; a finite value in [0, 0.01] [m]
+      noise_std_m: 0.0  # standard deviation of Gaussian position noise; 0 = none; a finite value in [0, 0.01] [m]
+      velocity: true  # the measurement carries velocities (false: position-only hardware, v = None); true or false
+      velocity_noise_std_mps: 0.0  # standard deviation of Gaussian velocity noise; a finite value in [0, 10] [m/s]
+      seed: 0  # seed of the measurement noise; an integer in [0, 9.22337e+18]
+
+dualstage:
+  ros__parameters:
+    duration_s: 0.0  # simulated duration (0 = end of the reference + tail_s); a finite value in [0, 3600] [s]
+    tail_s: 0.1  # time simulated after the reference ends when duration_s = 0; a finite value >= 0 [s]
+    settle_tolerance_m: 1.0e-06  # end-point error band for the settle time; a finite value > 0 [m]
+    reference: time_optimal  # reference shape: the time-optimal profile, or a step to the first target at t=0; one of 'time_optimal', 'step'

@@ -1,0 +1,341 @@
+"""The ROS-style YAML (``config/dualstage.yaml``) <-> core config objects.
+
+One file configures the nodes (``--ros-args --params-file``) and the offline simulator:
+
+.. code-block:: yaml
+
+    /**:                        # shared by every node
+      ros__parameters:
+        control_rate_hz: 2000.0
+        nominal: {coarse: {a: 2.146, b: 10.93}, fine: {a: 2.695, b: 40.97}}
+    trajectory_generator: {ros__parameters: {...}}   # flat_specs(TrajectoryConfig)
+    pcsmc_controller:     {ros__parameters: {...}}   # flat_specs(ControllerConfig)
+    stage_simulator:      {ros__parameters: {...}}   # flat_specs(PlantConfig)
+    dualstage:            {ros__parameters: {...}}   # offline-only run options of SimConfig
+
+Nested mappings are flattened with ``.`` exactly as rcl does (``observer: {enabled: true}`` is
+the parameter ``observer.enabled``). A node key may carry a namespace (``/axis_x/pcsmc_controller``
+matches ``pcsmc_controller``). A key under a node that is neither a core parameter of that node nor
+one of its :data:`NODE_ONLY_PARAMETERS` raises :class:`ConfigurationError` naming the key; node-only
+parameters are ignored by the offline simulator.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from .core.errors import ConfigurationError
+from .core.spec import flat_specs, from_flat, to_flat
+
+__all__ = [
+    "NODE_FIELDS",
+    "NODE_ONLY_PARAMETERS",
+    "OFFLINE_KEY",
+    "SHARED_PARAMETERS",
+    "default_config_path",
+    "dump_yaml",
+    "load_sim_config",
+    "load_yaml_sections",
+    "sim_config_from_dict",
+]
+
+#: top-level key of the offline-only run options (a node name no node uses)
+OFFLINE_KEY = "dualstage"
+#: offline-only options of SimConfig (under the ``dualstage`` key)
+OFFLINE_PARAMETERS: tuple[str, ...] = ("duration_s", "tail_s", "settle_tolerance_m", "reference")
+
+#: node name -> (SimConfig field holding its core config)
+NODE_FIELDS: dict[str, str] = {
+    "trajectory_generator": "trajectory",
+    "pcsmc_controller": "controller",
+    "stage_simulator": "plant",
+}
+
+#: Parameters a node declares itself (not in the core dataclasses); the node engineers extend
+#: these lists. The offline simulator ignores them; any other unknown key is an error.
+NODE_ONLY_PARAMETERS: dict[str, tuple[str, ...]] = {
+    "/**": ("use_sim_time", "mode", "qos_depth"),
+    "trajectory_generator": ("use_sim_time", "mode", "publish_rate_hz"),
+    "pcsmc_controller": ("use_sim_time", "mode", "deadline_fraction", "diagnostics_period_s"),
+    "stage_simulator": (
+        "use_sim_time",
+        "mode",
+        "real_time_factor",
+        "duration_s",
+        "lockstep_timeout_s",
+        "exit_when_done",
+        "driver",
+        "watchdog_periods",
+        "publish_velocity",
+        "start_timeout_s",
+        "realtime_priority",
+        "diagnostics_period_s",
+    ),
+    OFFLINE_KEY: (),
+}
+
+
+def _node_classes() -> dict[str, type]:
+    from .core.controller import ControllerConfig
+    from .core.plant import PlantConfig
+    from .core.trajectory import TrajectoryConfig
+
+    return {
+        "trajectory_generator": TrajectoryConfig,
+        "pcsmc_controller": ControllerConfig,
+        "stage_simulator": PlantConfig,
+    }
+
+
+#: the shared parameter names under ``/**``
+SHARED_PARAMETERS: tuple[str, ...] = (
+    "control_rate_hz",
+    "nominal.coarse.a",
+    "nominal.coarse.b",
+    "nominal.fine.a",
+    "nominal.fine.b",
+)
+
+
+def flatten(tree: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """Flatten nested mappings to dotted names, as rcl does for parameter files."""
+    out: dict[str, Any] = {}
+    for key, value in tree.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, Mapping):
+            out.update(flatten(value, name + "."))
+        else:
+            out[name] = value
+    return out
+
+
+def _node_name(key: str) -> str:
+    return key if key == "/**" else key.rstrip("/").split("/")[-1]
+
+
+def load_yaml_sections(path: str | Path) -> dict[str, dict[str, Any]]:
+    """Read a parameter YAML file: ``{node name: {dotted parameter: value}}``.
+
+    Accepts ``ros__parameters`` under every key (the ``dualstage`` key may also hold the options
+    directly). Raises :class:`ConfigurationError` naming the file on a bad structure.
+    """
+    p = Path(path)
+    try:
+        tree = yaml.safe_load(p.read_text())
+    except OSError as exc:
+        raise ConfigurationError(f"config file {p}: cannot read ({exc.strerror})") from None
+    except yaml.YAMLError as exc:
+        raise ConfigurationError(f"config file {p}: not valid YAML ({exc})") from None
+    if tree is None:
+        tree = {}
+    if not isinstance(tree, Mapping):
+        raise ConfigurationError(f"config file {p}: expected a mapping of node names at the top")
+    sections: dict[str, dict[str, Any]] = {}
+    for key, body in tree.items():
+        name = _node_name(str(key))
+        if name not in NODE_ONLY_PARAMETERS:
+            raise ConfigurationError(
+                f"config file {p}: unknown node key {key!r}; expected one of "
+                + ", ".join(NODE_ONLY_PARAMETERS)
+            )
+        if body is None:
+            body = {}
+        if not isinstance(body, Mapping):
+            raise ConfigurationError(f"config file {p}: {key}: expected a mapping")
+        if "ros__parameters" in body:
+            extra = sorted(str(k) for k in body if k != "ros__parameters")
+            if extra:
+                raise ConfigurationError(
+                    f"config file {p}: {key}: unexpected key(s) {', '.join(extra)} beside "
+                    "ros__parameters"
+                )
+            params = body["ros__parameters"] or {}
+        elif name == OFFLINE_KEY:
+            params = body
+        else:
+            raise ConfigurationError(f"config file {p}: {key}: expected a ros__parameters mapping")
+        if not isinstance(params, Mapping):
+            raise ConfigurationError(f"config file {p}: {key}.ros__parameters: expected a mapping")
+        sections.setdefault(name, {}).update(flatten(params))
+    return sections
+
+
+def sim_config_from_dict(sections: Mapping[str, Mapping[str, Any]], source: str = "config") -> Any:
+    """Build a :class:`~dualstage_ros.core.simulate.SimConfig` from parsed sections.
+
+    ``sections`` as returned by :func:`load_yaml_sections`. Values a section leaves out keep the
+    defaults of the core dataclasses. Errors name ``source``, the node and the parameter.
+    """
+    from .core.model import DualStageModel
+    from .core.simulate import SimConfig
+
+    classes = _node_classes()
+    kwargs: dict[str, Any] = {}
+    # shared
+    shared = dict(sections.get("/**", {}))
+    allowed_shared = set(SHARED_PARAMETERS) | set(NODE_ONLY_PARAMETERS["/**"])
+    _check_unknown(source, "/**", shared, allowed_shared)
+    if "control_rate_hz" in shared:
+        kwargs["control_rate_hz"] = _num(shared["control_rate_hz"])
+    nominal = {k: v for k, v in shared.items() if k.startswith("nominal.")}
+    kwargs["nominal"] = _build(source, "/**", DualStageModel, nominal, "nominal.")
+    # nodes
+    for node, fld in NODE_FIELDS.items():
+        values = dict(sections.get(node, {}))
+        cls = classes[node]
+        allowed = set(flat_specs(cls)) | set(NODE_ONLY_PARAMETERS[node])
+        _check_unknown(source, node, values, allowed)
+        core_values = {k: v for k, v in values.items() if k in flat_specs(cls)}
+        kwargs[fld] = _build(source, node, cls, core_values, "")
+    offline = dict(sections.get(OFFLINE_KEY, {}))
+    _check_unknown(source, OFFLINE_KEY, offline, set(OFFLINE_PARAMETERS))
+    for key in OFFLINE_PARAMETERS:
+        if key in offline:
+            kwargs[key] = _num(offline[key])
+    try:
+        return SimConfig(**kwargs)
+    except ConfigurationError as exc:
+        raise ConfigurationError(f"{source}: {exc}") from None
+
+
+def _num(v: Any) -> Any:
+    """Ints become floats (YAML ``2000`` for a float parameter); anything else unchanged."""
+    return float(v) if isinstance(v, int) and not isinstance(v, bool) else v
+
+
+def _check_unknown(source: str, node: str, values: Mapping[str, Any], allowed: set[str]) -> None:
+    unknown = sorted(k for k in values if k not in allowed)
+    if unknown:
+        raise ConfigurationError(
+            f"{source}: {node}: unknown parameter(s) {', '.join(unknown)}; the node declares: "
+            + ", ".join(sorted(allowed))
+        )
+
+
+def _build(source: str, node: str, cls: type, values: Mapping[str, Any], prefix: str) -> Any:
+    try:
+        return from_flat(cls, values, prefix)
+    except ConfigurationError as exc:
+        raise ConfigurationError(f"{source}: {node}: {exc}") from None
+
+
+def load_sim_config(path: str | Path | None = None) -> Any:
+    """Read a parameter YAML into a :class:`~dualstage_ros.core.simulate.SimConfig`.
+
+    ``path`` defaults to the package's ``config/dualstage.yaml`` (:func:`default_config_path`).
+    """
+    p = Path(path) if path is not None else default_config_path()
+    return sim_config_from_dict(load_yaml_sections(p), source=str(p))
+
+
+def default_config_path() -> Path:
+    """The package's ``config/dualstage.yaml``.
+
+    The source tree's copy when this module runs from a checkout (``config/`` beside the
+    package: an installed share copy may be stale there), else the ament index share directory
+    (``<prefix>/share/dualstage_ros/config``) of an installed package.
+    """
+    src = Path(__file__).resolve().parents[1] / "config" / "dualstage.yaml"
+    if src.is_file():
+        return src
+    try:
+        from ament_index_python.packages import (  # type: ignore[import-not-found,unused-ignore]
+            get_package_share_directory,
+        )
+
+        candidate = Path(get_package_share_directory("dualstage_ros")) / "config" / "dualstage.yaml"
+        if candidate.is_file():
+            return candidate
+    except (ImportError, OSError, LookupError, ValueError):
+        pass
+    raise ConfigurationError(
+        "config/dualstage.yaml: not found beside the source tree nor in the ament index share "
+        "directory of dualstage_ros; pass --config FILE"
+    )
+
+
+def _nest(flat: Mapping[str, Any]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in flat.items():
+        parts = key.split(".")
+        node = out
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+        node[parts[-1]] = value
+    return out
+
+
+def sim_config_sections(cfg: Any) -> dict[str, Any]:
+    """The YAML tree (``/**``, node keys, ``dualstage``) of a SimConfig, every value explicit."""
+    shared = {"control_rate_hz": float(cfg.control_rate_hz)}
+    shared.update(to_flat(cfg.nominal, "nominal."))
+    tree: dict[str, Any] = {"/**": {"ros__parameters": _nest(shared)}}
+    for node, fld in NODE_FIELDS.items():
+        tree[node] = {"ros__parameters": _nest(to_flat(getattr(cfg, fld)))}
+    tree[OFFLINE_KEY] = {"ros__parameters": {k: getattr(cfg, k) for k in OFFLINE_PARAMETERS}}
+    return tree
+
+
+def dump_yaml(cfg: Any, header: str = "") -> str:
+    """YAML text of a SimConfig that :func:`load_sim_config` reads back to an equal object.
+
+    Every parameter is written explicitly, each with its description, unit and allowed range
+    as a comment (from the specs), so the file documents itself. ``header`` lines go on top.
+    """
+    from .core.model import DualStageModel
+    from .core.simulate import SimConfig
+
+    tree = sim_config_sections(cfg)
+    _check_finite(tree)
+    sim_specs = {k: v for k, v in flat_specs(SimConfig).items() if "." not in k}
+    specs: dict[str, dict[str, Any]] = {
+        "/**": {"control_rate_hz": sim_specs["control_rate_hz"]},
+        OFFLINE_KEY: {k: sim_specs[k] for k in OFFLINE_PARAMETERS},
+    }
+    specs["/**"].update(flat_specs(DualStageModel, "nominal."))
+    for node, cls in _node_classes().items():
+        specs[node] = flat_specs(cls)
+    lines = [f"# {h}" if h else "#" for h in header.splitlines()] if header else []
+    if not lines:
+        lines.append("# dualstage_ros configuration (generated by dualstage_ros.config.dump_yaml)")
+    for key, body in tree.items():
+        lines.append("")
+        lines.append(f"{_scalar(key)}:")
+        lines.append("  ros__parameters:")
+        _emit(body["ros__parameters"], specs.get(key, {}), "", 4, lines)
+    return "\n".join(lines) + "\n"
+
+
+def _scalar(v: Any) -> str:
+    text = yaml.safe_dump(v, default_flow_style=True, width=1000).strip()
+    return text[:-4].strip() if text.endswith("\n...") else text.removesuffix("...").strip()
+
+
+def _emit(
+    body: Mapping[str, Any], specs: Mapping[str, Any], prefix: str, indent: int, lines: list[str]
+) -> None:
+    pad = " " * indent
+    for k, v in body.items():
+        name = prefix + k
+        if isinstance(v, Mapping):
+            lines.append(f"{pad}{k}:")
+            _emit(v, specs, name + ".", indent + 2, lines)
+            continue
+        spec = specs.get(name)
+        comment = ""
+        if spec is not None:
+            comment = f"  # {spec.description}; {spec.range_text()}"
+        lines.append(f"{pad}{k}: {_scalar(v)}{comment}")
+
+
+def _check_finite(tree: Any, path: str = "") -> None:
+    if isinstance(tree, Mapping):
+        for k, v in tree.items():
+            _check_finite(v, f"{path}.{k}" if path else str(k))
+    elif isinstance(tree, float) and not math.isfinite(tree):
+        raise ConfigurationError(f"{path} = {tree!r}: expected a finite value to write YAML")

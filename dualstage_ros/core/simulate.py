@@ -1,0 +1,186 @@
+"""Offline closed loop: time-optimal reference + PCSMC controller + dual-stage plant, one rate.
+
+The loop is the one the ROS lockstep nodes run, so a ROS run equals :func:`simulate` to 1e-9 m:
+
+- sample times ``t_k = k * period_ns * 1e-9`` with ``period_ns = round(1e9 / control_rate_hz)``
+  (integer nanoseconds, as ROS stamps), ``k = 0 .. N-1`` with
+  ``N = floor(duration_ns / period_ns) + 1`` (the last sample is at or before ``duration_s``);
+- at every ``k``, in this order: ``m_k = plant.measure()`` (the stage publishes ``joint_states``
+  stamped ``t_k``) -> ``r_k = reference.sample(t_k)`` (the trajectory node answers ``/clock``)
+  -> ``out_k = controller.step(m_k, r_k)`` -> ``plant.step(*out_k.u)`` (the stage applies the
+  command over ``[t_k, t_k+1)``).
+
+Initial state: the plant's ``y1_initial_m``, ``y2_initial_m`` at rest (as the stage node's
+simulated driver; to start elsewhere set them and the trajectory's ``start_position_m``
+together); the controller is constructed fresh and initializes itself on its first step (as the
+controller node does). The run is deterministic (encoder noise, if enabled, is a pure function
+of the plant's seed and the sample index).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .controller import ControllerConfig, PCSMCController
+from .errors import ConfigurationError
+from .metrics import RunData
+from .model import DualStageModel
+from .plant import DualStagePlant, PlantConfig
+from .spec import param, validate
+from .trajectory import ReferenceGenerator, RefSample, TrajectoryConfig
+
+__all__ = ["RunData", "SimConfig", "period_ns", "sample_count", "simulate"]
+
+
+def period_ns(control_rate_hz: float) -> int:
+    """Control period in integer nanoseconds, ``round(1e9 / rate)``."""
+    return round(1e9 / control_rate_hz)
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """One offline run: shared rate and nominal model, the three node configs, run options."""
+
+    control_rate_hz: float = param(
+        2000.0, "control rate of the whole loop", unit="Hz", lo=1.0, hi=1e6
+    )
+    nominal: DualStageModel = field(default_factory=DualStageModel)
+    trajectory: TrajectoryConfig = field(default_factory=TrajectoryConfig)
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    plant: PlantConfig = field(default_factory=PlantConfig)
+    duration_s: float = param(
+        0.0, "simulated duration (0 = end of the reference + tail_s)", unit="s", lo=0.0, hi=3600.0
+    )
+    tail_s: float = param(
+        0.1, "time simulated after the reference ends when duration_s = 0", unit="s", lo=0.0
+    )
+    settle_tolerance_m: float = param(
+        1e-6, "end-point error band for the settle time", unit="m", lo=0.0, lo_open=True
+    )
+    reference: str = param(
+        "time_optimal",
+        "reference shape: the time-optimal profile, or a step to the first target at t=0",
+        choices=("time_optimal", "step"),
+    )
+
+    def __post_init__(self) -> None:
+        validate(self)
+
+    @property
+    def period_ns(self) -> int:
+        """Control period [ns]."""
+        return period_ns(self.control_rate_hz)
+
+    @property
+    def dt(self) -> float:
+        """Control period [s] as the nodes use it, ``period_ns * 1e-9``."""
+        return self.period_ns * 1e-9
+
+
+class _StepReference:
+    """Step reference: the first target at every ``t >= 0`` (velocity, acceleration 0)."""
+
+    def __init__(self, target: float) -> None:
+        self._sample = RefSample(position=target, velocity=0.0, acceleration=0.0)
+        self.end_time = 0.0
+
+    def sample(self, t: float) -> RefSample:
+        return self._sample
+
+
+def sample_count(cfg: SimConfig, end_time_s: float) -> int:
+    """Number of samples ``N`` for ``cfg`` when the reference ends at ``end_time_s``."""
+    duration = cfg.duration_s if cfg.duration_s > 0.0 else end_time_s + cfg.tail_s
+    return round(duration * 1e9) // cfg.period_ns + 1
+
+
+def simulate(cfg: SimConfig) -> RunData:
+    """Run the closed loop of ``cfg`` and return its time series (deterministic).
+
+    Building the controller checks its gains against the discrete-time stability bound for the
+    period (:func:`~dualstage_ros.core.controller.check_stability`): outside it, it raises
+    :class:`StabilityError` (``controller.on_unstable = "error"``, the default) or warns loudly
+    (``"warn"``) before the run goes ahead.
+    """
+    dt_ns = cfg.period_ns
+    dt = dt_ns * 1e-9
+
+    ref: ReferenceGenerator | _StepReference
+    if cfg.reference == "step":
+        if not cfg.trajectory.targets_m:
+            raise ConfigurationError("trajectory.targets_m: a step reference needs a target [m]")
+        ref = _StepReference(cfg.trajectory.targets_m[0])
+    else:
+        ref = ReferenceGenerator(cfg.nominal.coarse, cfg.trajectory, t0=0.0)
+    n = sample_count(cfg, ref.end_time)
+    plant = DualStagePlant(cfg.plant, dt)
+    ctrl = PCSMCController(cfg.nominal, cfg.controller, dt)
+    labels = tuple(ctrl.INTERNAL_LABELS)
+
+    t = [0.0] * n
+    y1 = [0.0] * n
+    y2 = [0.0] * n
+    yr = [0.0] * n
+    vr = [0.0] * n
+    ar = [0.0] * n
+    u1 = [0.0] * n
+    u2 = [0.0] * n
+    psi1 = [0.0] * n
+    psi2 = [0.0] * n
+    internals: list[tuple[float, ...]] = [()] * n
+    measure, sample, step, plant_step = plant.measure, ref.sample, ctrl.step, plant.step
+    for k in range(n):
+        tk = k * dt_ns * 1e-9
+        m = measure()
+        r = sample(tk)
+        out = step(m.y1, m.y2, m.v1, m.v2, r)
+        plant_step(out.u[0], out.u[1])
+        t[k] = tk
+        y1[k] = m.y1
+        y2[k] = m.y2
+        yr[k] = r.position
+        vr[k] = r.velocity
+        ar[k] = r.acceleration
+        u1[k], u2[k] = out.u
+        psi1[k], psi2[k] = plant.perturbation  # mean over [t_k, t_k+1), like u[k]
+        internals[k] = out.internals
+
+    info = _run_info(cfg, ref)
+    return RunData(
+        t=np.asarray(t),
+        y1=np.asarray(y1),
+        y2=np.asarray(y2),
+        yr=np.asarray(yr),
+        vr=np.asarray(vr),
+        ar=np.asarray(ar),
+        u=np.column_stack((u1, u2)),
+        internals=np.asarray(internals, dtype=np.float64).reshape(n, len(labels)),
+        internal_labels=labels,
+        psi=np.column_stack((psi1, psi2)),
+        info=info,
+    )
+
+
+def _run_info(cfg: SimConfig, ref: ReferenceGenerator | _StepReference) -> dict[str, float]:
+    info: dict[str, float] = {
+        "control_rate_hz": float(cfg.control_rate_hz),
+        "period_s": cfg.dt,
+        "settle_tolerance_m": cfg.settle_tolerance_m,
+        "fine_stroke_m": float(cfg.plant.fine_stroke_m),
+    }
+    if isinstance(ref, ReferenceGenerator):
+        info["alpha"] = float(cfg.trajectory.alpha)
+        moving = [s for s in ref.segments if s.t_final > s.t_start]
+        if moving:
+            info["t_start_s"] = float(moving[0].t_start)
+            info["t_switch_s"] = float(moving[0].t_switch)
+            info["t_final_s"] = float(moving[-1].t_final)
+        else:
+            info["t_start_s"] = info["t_switch_s"] = info["t_final_s"] = 0.0
+    else:
+        info["alpha"] = math.nan
+        info["t_start_s"] = info["t_switch_s"] = info["t_final_s"] = 0.0
+    return info
