@@ -16,9 +16,15 @@ ROOT = Path(__file__).resolve().parents[1]
 LAUNCH = ROOT / "launch" / "dualstage.launch.py"
 
 
-def _console_scripts() -> set[str]:
+def _console_block() -> str:
+    """The ``console_scripts`` list of setup.py (not the other entry point groups)."""
     text = (ROOT / "setup.py").read_text()
-    return set(re.findall(r'"(\w+) = [\w.]+:\w+"', text))
+    start = text.index('"console_scripts": [')
+    return text[start : text.index("]", start)]
+
+
+def _console_scripts() -> set[str]:
+    return set(re.findall(r'"(\w+) = [\w.]+:\w+"', _console_block()))
 
 
 def _node_calls(tree: ast.AST) -> list[dict[str, object]]:

@@ -1,0 +1,459 @@
+"""Loop benchmark: bare 3-process rclpy loop vs. the real nodes, lockstep and realtime.
+
+Run:  .venv/bin/python bench/bench_loop.py [--seconds 60] [--rates 500 1000 2000] [--only ...]
+
+Measured in one run, over the same DDS (Fast DDS, localhost discovery, an isolated domain):
+
+1. ``bare``: the limit of Python processes here. Three minimal rclpy processes (EventsExecutor,
+   contract QoS: reliable, keep last 100) doing exactly the lockstep protocol of docs/DESIGN.md
+   without any numerics: the stage publishes ``/clock`` t_k and ``joint_states`` stamped t_k, the
+   trajectory process answers ``/clock`` with ``reference`` stamped t_k, the controller pairs state
+   and reference by stamp and publishes ``command``; the stage steps k -> k+1 on the command.
+   Figure: steps/s.
+2. ``lockstep``: ``dualstage run --mode lockstep --no-bag`` (the real nodes as separate
+   processes, and ``--compose``), steps/s measured from the run's sample count over the wall time
+   between the first and last step (from the stage's log), and its ratio to ``bare``
+   (target >= 0.8).
+3. ``realtime`` at each rate, separate processes and composed: achieved rate, state->command
+   latency p50/p99 and the deadline-miss fraction, as the stage node reports them, CPU per
+   process (psutil, percent of one core).
+
+Figures are printed as a table (and ``--json`` as one object). The machine: nproc, CPU model,
+kernel are printed with them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from dualstage_ros import rosenv  # noqa: E402
+from dualstage_ros.launcher import Supervisor  # noqa: E402
+
+PERIOD_NS = 1_000_000  # bare loop: 1 kHz sim time (the value does not change the step rate)
+
+
+# -- bare loop roles (each runs in its own process) ------------------------------------------
+
+
+def _qos() -> Any:
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=100,
+        reliability=ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.VOLATILE,
+    )
+
+
+def _stamp_ns(stamp: Any) -> int:
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def _set_stamp(stamp: Any, t_ns: int) -> None:
+    stamp.sec, stamp.nanosec = divmod(t_ns, 1_000_000_000)
+
+
+def role_stage(steps: int, warmup: int) -> None:
+    """Publish /clock + joint_states at step k, step on the command; print a JSON result."""
+    import rclpy
+    from rclpy.experimental import EventsExecutor
+    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+
+    rclpy.init()
+    node = rclpy.create_node("bare_stage")
+    ex = EventsExecutor()
+    ex.add_node(node)
+    clock_pub = node.create_publisher(Clock, "/clock", _qos())
+    js_pub = node.create_publisher(JointState, "joint_states", _qos())
+    st: dict[str, Any] = {"k": 0, "last_pub": 0.0, "t_warm": None, "t_end": None}
+    js = JointState()
+    js.name = ["coarse", "fine"]
+    clk = Clock()
+
+    def publish() -> None:
+        t_ns = st["k"] * PERIOD_NS
+        _set_stamp(clk.clock, t_ns)
+        _set_stamp(js.header.stamp, t_ns)
+        js.position = [1e-9 * st["k"], 0.0]
+        clock_pub.publish(clk)
+        js_pub.publish(js)
+        st["last_pub"] = time.perf_counter()
+
+    def on_command(msg: Float64MultiArray) -> None:
+        st["k"] += 1
+        if st["k"] == warmup:
+            st["t_warm"] = time.perf_counter()
+        if st["k"] >= warmup + steps:
+            st["t_end"] = time.perf_counter()
+            return
+        publish()
+
+    node.create_subscription(Float64MultiArray, "command", on_command, _qos())
+    try:
+        # wait for both peers to be matched, then start; re-publish a lost step 0 (discovery)
+        while js_pub.get_subscription_count() < 1 or clock_pub.get_subscription_count() < 1:
+            ex.spin_once(timeout_sec=0.05)
+        publish()
+        while st["t_end"] is None:
+            ex.spin_once(timeout_sec=0.1)
+            if time.perf_counter() - st["last_pub"] > 0.5 and st["t_end"] is None:
+                publish()
+        dt = st["t_end"] - st["t_warm"]
+        print(json.dumps({"steps": steps, "elapsed_s": dt, "steps_per_s": steps / dt}), flush=True)
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def role_trajectory() -> None:
+    """On /clock t_k publish reference stamped t_k."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+    from rclpy.experimental import EventsExecutor
+    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import JointState
+
+    rclpy.init()
+    node = rclpy.create_node("bare_trajectory")
+    ex = EventsExecutor()
+    ex.add_node(node)
+    pub = node.create_publisher(JointState, "reference", _qos())
+    ref = JointState()
+    ref.name = ["endpoint"]
+
+    def on_clock(msg: Clock) -> None:
+        ref.header.stamp = msg.clock
+        t = _stamp_ns(msg.clock) * 1e-9
+        ref.position = [t]
+        ref.velocity = [1.0]
+        ref.effort = [0.0]
+        pub.publish(ref)
+
+    node.create_subscription(Clock, "/clock", on_clock, _qos())
+    try:
+        while rclpy.ok():
+            ex.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def role_controller() -> None:
+    """Pair joint_states and reference by stamp, publish command [u1, u2]."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+    from rclpy.experimental import EventsExecutor
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+    rclpy.init()
+    node = rclpy.create_node("bare_controller")
+    ex = EventsExecutor()
+    ex.add_node(node)
+    pub = node.create_publisher(Float64MultiArray, "command", _qos())
+    cmd = Float64MultiArray()
+    cmd.layout.dim = [MultiArrayDimension(label="u1,u2", size=2, stride=2)]
+    states: dict[int, float] = {}
+    refs: dict[int, float] = {}
+
+    def answer(stamp: int) -> None:
+        e = refs.pop(stamp) - states.pop(stamp)
+        cmd.data = [max(-1.0, min(1.0, 100.0 * e)), 0.0]
+        pub.publish(cmd)
+        for d in (states, refs):  # drop stale entries (lost partners)
+            if len(d) > 200:
+                d.clear()
+
+    def on_state(msg: JointState) -> None:
+        s = _stamp_ns(msg.header.stamp)
+        states[s] = msg.position[0]
+        if s in refs:
+            answer(s)
+
+    def on_ref(msg: JointState) -> None:
+        s = _stamp_ns(msg.header.stamp)
+        refs[s] = msg.position[0]
+        if s in states:
+            answer(s)
+
+    node.create_subscription(JointState, "joint_states", on_state, _qos())
+    node.create_subscription(JointState, "reference", on_ref, _qos())
+    try:
+        while rclpy.ok():
+            ex.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+# -- measurements -------------------------------------------------------------------------------
+
+
+def _cpu_seconds(pid: int) -> float:
+    import psutil
+
+    try:
+        t = psutil.Process(pid).cpu_times()
+        return float(t.user + t.system)
+    except psutil.Error:
+        return float("nan")
+
+
+def bench_bare(seconds: float, workdir: Path, domain_id: int) -> dict[str, Any]:
+    """The bare 3-process lockstep loop: steps/s and CPU per process."""
+    env = rosenv.ros_environment(domain_id)
+    me = [sys.executable, str(Path(__file__).resolve()), "--role"]
+    # calibrate the step count from the expected ~1k steps/s: run ~seconds of steps
+    steps = max(500, int(1100 * seconds))
+    warmup = 200
+    with Supervisor(workdir / "bare", env=env, sigint_timeout_s=3.0) as sup:
+        sup.start("trajectory", [*me, "trajectory"])
+        sup.start("controller", [*me, "controller"])
+        stage = sup.start("stage", [*me, "stage", "--steps", str(steps), "--warmup", str(warmup)])
+        cpu0 = {c.name: _cpu_seconds(c.pid) for c in sup}
+        t0 = time.monotonic()
+        rc = stage.wait(seconds * 5 + 60)
+        wall = time.monotonic() - t0
+        cpu1 = {c.name: _cpu_seconds(c.pid) for c in sup if c.alive()}
+        if rc is None or rc != 0:
+            raise RuntimeError(f"bare stage failed (rc={rc}):\n{stage.log_tail()}")
+    out = json.loads(
+        [ln for ln in stage.log_path.read_text().splitlines() if ln.startswith("{")][-1]
+    )
+    out["cpu_percent"] = {
+        n: 100.0 * (cpu1.get(n, float("nan")) - cpu0[n]) / wall
+        for n in ("trajectory", "controller")
+    }
+    return out
+
+
+# -- real nodes through `dualstage run` ------------------------------------------------------
+
+
+def _dualstage(*args: str) -> list[str]:
+    return [sys.executable, "-m", "dualstage_ros.cli", *args]
+
+
+def bench_run(
+    mode: str,
+    compose: bool,
+    seconds: float,
+    workdir: Path,
+    domain_id: int,
+    rate_hz: float | None = None,
+) -> dict[str, Any]:
+    """One ``dualstage run --json`` of ``seconds`` sim time; its summary + the stage's timing."""
+    name = f"{mode}{'_composed' if compose else ''}{'' if rate_hz is None else f'_{rate_hz:g}'}"
+    out_dir = workdir / name
+    argv = _dualstage(
+        "run",
+        "--mode",
+        mode,
+        "--json",
+        "--no-bag",
+        "--out",
+        str(out_dir),
+        "--domain-id",
+        str(domain_id),
+        "--duration",
+        f"{seconds:g}",
+        "--stats",
+    )
+    if compose:
+        argv.append("--compose")
+    if rate_hz is not None:
+        argv += ["--rate", f"{rate_hz:g}"]
+    t0 = time.monotonic()
+    proc = subprocess.run(
+        argv, capture_output=True, text=True, timeout=seconds * 10 + 120, cwd=ROOT, check=False
+    )
+    wall = time.monotonic() - t0
+    if proc.returncode != 0:
+        raise RuntimeError(f"{' '.join(argv)} failed ({proc.returncode}):\n{proc.stderr[-3000:]}")
+    summary: dict[str, Any] = json.loads(proc.stdout)
+    summary["wall_s"] = wall
+    return summary
+
+
+# -- report ---------------------------------------------------------------------------------------
+
+
+def machine() -> dict[str, str]:
+    model = "unknown"
+    with contextlib.suppress(OSError):
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    load = ",".join(f"{x:.2f}" for x in os.getloadavg())
+    return {
+        "nproc": str(os.cpu_count()),
+        "cpu": model,
+        "kernel": platform.release(),
+        "python": platform.python_version(),
+        "loadavg": load,
+        "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+    }
+
+
+def _fmt(x: Any, spec: str = ".3g") -> str:
+    if x is None:
+        return "-"
+    if isinstance(x, float):
+        return format(x, spec)
+    return str(x)
+
+
+def print_table(results: dict[str, Any]) -> None:
+    m = results["machine"]
+    print(f"machine: nproc={m['nproc']} cpu='{m['cpu']}' kernel={m['kernel']} ")
+    print(f"         python={m['python']} load={m['loadavg']} at {m['date']}")
+    bare = results.get("bare")
+    if bare:
+        cpu = ", ".join(f"{k} {v:.0f}%" for k, v in bare["cpu_percent"].items())
+        print(f"bare 3-process loop : {bare['steps_per_s']:.0f} steps/s ({cpu})")
+    for key in ("lockstep", "lockstep_composed"):
+        r = results.get(key)
+        if r:
+            ratio = r.get("ratio_to_bare")
+            print(
+                f"{key:<20}: {_fmt(r.get('steps_per_s'), '.0f')} steps/s, ratio to bare "
+                f"{_fmt(ratio, '.2f')} (target >= 0.8)"
+            )
+    rows = results.get("realtime", [])
+    if rows:
+        hdr = (
+            "rate Hz",
+            "layout",
+            "achieved Hz",
+            "p50 ms",
+            "p99 ms",
+            "miss %",
+            "CPU % per process",
+        )
+        print("realtime:")
+        print("  " + " | ".join(hdr))
+        for r in rows:
+            print(
+                "  "
+                + " | ".join(
+                    [
+                        f"{r['rate_hz']:g}",
+                        r["layout"],
+                        _fmt(r.get("achieved_hz"), ".1f"),
+                        _fmt(r.get("latency_p50_ms"), ".3f"),
+                        _fmt(r.get("latency_p99_ms"), ".3f"),
+                        _fmt(
+                            None
+                            if r.get("deadline_miss_fraction") is None
+                            else 100.0 * r["deadline_miss_fraction"],
+                            ".3f",
+                        ),
+                        ", ".join(f"{k} {v:.0f}" for k, v in (r.get("cpu_percent") or {}).items()),
+                    ]
+                )
+            )
+
+
+def _timing(summary: dict[str, Any]) -> dict[str, Any]:
+    """The stage timing block of a ``dualstage run --json --stats`` summary."""
+    return dict(summary.get("stats", {}))
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--role", choices=("stage", "trajectory", "controller"), help=argparse.SUPPRESS)
+    p.add_argument("--steps", type=int, default=10000, help=argparse.SUPPRESS)
+    p.add_argument("--warmup", type=int, default=200, help=argparse.SUPPRESS)
+    p.add_argument("--seconds", type=float, default=60.0, help="duration of each measurement")
+    p.add_argument("--rates", type=float, nargs="+", default=[500.0, 1000.0, 2000.0])
+    p.add_argument(
+        "--only",
+        nargs="+",
+        choices=("bare", "lockstep", "realtime"),
+        default=["bare", "lockstep", "realtime"],
+    )
+    p.add_argument("--domain-id", type=int, default=None)
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
+    args = p.parse_args(argv)
+
+    if args.role == "stage":
+        role_stage(args.steps, args.warmup)
+        return 0
+    if args.role == "trajectory":
+        role_trajectory()
+        return 0
+    if args.role == "controller":
+        role_controller()
+        return 0
+
+    lease = rosenv.lease_domain_id(args.domain_id)
+    results: dict[str, Any] = {"machine": machine(), "seconds": args.seconds}
+    with tempfile.TemporaryDirectory(prefix="dualstage-bench-") as tmp:
+        work = Path(tmp)
+        try:
+            if "bare" in args.only:
+                results["bare"] = bench_bare(args.seconds, work, lease.domain_id)
+            if "lockstep" in args.only:
+                for compose in (False, True):
+                    key = "lockstep_composed" if compose else "lockstep"
+                    s = bench_run("lockstep", compose, args.seconds, work, lease.domain_id)
+                    st = _timing(s)
+                    r = {"steps_per_s": st.get("steps_per_s"), "samples": s.get("samples")}
+                    if results.get("bare") and r["steps_per_s"]:
+                        r["ratio_to_bare"] = r["steps_per_s"] / results["bare"]["steps_per_s"]
+                    r["cpu_percent"] = st.get("cpu_percent")
+                    results[key] = r
+            if "realtime" in args.only:
+                rows = []
+                for rate in args.rates:
+                    for compose in (False, True):
+                        s = bench_run(
+                            "realtime", compose, args.seconds, work, lease.domain_id, rate
+                        )
+                        st = _timing(s)
+                        rows.append(
+                            {
+                                "rate_hz": rate,
+                                "layout": "composed" if compose else "separate",
+                                "achieved_hz": st.get("achieved_hz"),
+                                "latency_p50_ms": st.get("latency_p50_ms"),
+                                "latency_p99_ms": st.get("latency_p99_ms"),
+                                "deadline_miss_fraction": st.get("deadline_miss_fraction"),
+                                "cpu_percent": st.get("cpu_percent"),
+                            }
+                        )
+                results["realtime"] = rows
+        finally:
+            lease.release()
+    if args.json:
+        print(json.dumps(results, indent=2))
+    else:
+        print_table(results)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
