@@ -267,6 +267,40 @@ def test_move_follows_switching_function_eq7(
             assert ui == -alpha * math.copysign(1.0, v)
 
 
+@pytest.mark.parametrize(
+    ("model", "y0", "v0", "target", "alpha"),
+    [
+        # found by fuzzing against a 50-digit oracle: tiny offset, comparatively large velocity
+        (StageModel(a=0.01724985215508435, b=711.595970170161), 4.487e-12, -2.0022e-4, 0.0, 0.45),
+        (COARSE, 1e-12, 0.2, 0.0, 1.0),
+        (COARSE, -1e-12, 1e-7, 0.0, 1.0),
+        (FINE, 0.0, -1e-9, 1e-14, 1.0),
+        (StageModel(a=50.0, b=0.5), 0.0, 0.0, 0.01, 1.0),  # damping-dominated stage
+        (StageModel(a=1e-3, b=100.0), 0.0, 0.0, -0.3, 1.0),  # almost a double integrator
+    ],
+)
+def test_extreme_states_are_accurate(
+    model: StageModel, y0: float, v0: float, target: float, alpha: float
+) -> None:
+    seg = plan_move(model, y0, v0, target, alpha=alpha)
+    check_segment(seg)
+
+
+@pytest.mark.parametrize("model", [COARSE, FINE])
+def test_remainder_of_an_optimal_move_is_optimal(model: StageModel) -> None:
+    """Bellman: re-planning from any state of a time-optimal move ends at the same time."""
+    seg = plan_move(model, 0.0, 0.0, XF, alpha=0.9)
+    for t in np.linspace(0.0, seg.t_final, 23)[1:-1]:
+        p, v, _ = seg.sample(t)
+        rest = plan_move(model, float(p), float(v), XF, t_start=float(t), alpha=0.9)
+        assert_allclose(rest.t_final, seg.t_final, rtol=0, atol=1e-12)
+        if t > seg.t_switch:  # on the switching curve: a single arc
+            assert rest.t_switch - rest.t_start <= 1e-12
+            assert rest.u_second == -0.9
+        else:
+            assert_allclose(rest.t_switch, seg.t_switch, rtol=0, atol=1e-12)
+
+
 def test_acceleration_is_derivative_of_velocity() -> None:
     seg = plan_move(COARSE, 0.001, 0.05, -0.004, alpha=0.9)
     h = 1e-7

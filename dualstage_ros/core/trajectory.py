@@ -57,6 +57,7 @@ __all__ = [
 ]
 
 FloatArray = NDArray[np.float64]
+_EPS = 2.220446049250313e-16  # float64 machine epsilon
 
 
 @dataclass(frozen=True)
@@ -170,9 +171,27 @@ def switching_function(model: StageModel, x: float, v: float, alpha: float = 1.0
     """
     a, b = _model(model)
     big_b = _alpha(alpha) * b
-    x = _real("x", x, "m")
-    v = _real("v", v, "m/s")
-    return x + v / a - math.copysign(big_b / (a * a), v) * math.log1p(a * abs(v) / big_b)
+    return _s(a, big_b, _real("x", x, "m"), _real("v", v, "m/s"))
+
+
+def _s(a: float, big_b: float, x: float, v: float) -> float:
+    """Eq 7 as ``s = x + sgn(v) (B/a^2) h(a|v|/B)``, ``h(r) = r - ln(1 + r)`` (series near 0)."""
+    return _s2(a, big_b, x, v)[0]
+
+
+def _s2(a: float, big_b: float, x: float, v: float) -> tuple[float, float]:
+    """``(s, |x| + |second term|)``: the switching function and the size of its terms."""
+    r = a * abs(v) / big_b
+    if r >= 0.25:
+        h = r - math.log1p(r)
+    else:
+        term = -r
+        h = 0.0
+        for n in range(2, 40):
+            term *= -r  # (-r)^n
+            h += term / n  # sum_{n>=2} (-1)^n r^n / n
+    second = math.copysign(big_b / (a * a), v) * h
+    return x + second, abs(x) + abs(second)
 
 
 def switching_time(model: StageModel, distance_m: float, alpha: float = 1.0) -> float:
@@ -295,6 +314,18 @@ def _sample_scalar(seg: BangBangSegment, t: float) -> tuple[float, float, float]
     return seg.y0 + (c / a) * tau - d * e / a, v, c - a * v
 
 
+def _g(p: float) -> float:
+    """``g(p) = 1 - (1 - p) e^p = sum_{n>=2} (n - 1) p^n / n!`` without cancellation near 0."""
+    if abs(p) >= 0.25:
+        return -math.expm1(p) + p * math.exp(p)
+    term = p
+    total = 0.0
+    for n in range(2, 24):
+        term *= p / n  # p^n / n!
+        total += (n - 1) * term
+    return total
+
+
 def plan_move(
     model: StageModel,
     y0: float,
@@ -321,15 +352,19 @@ def plan_move(
         return BangBangSegment(
             t_start, t_start, t_start, y0, v0, target, 0.0, 0.0, a, b, al, target, 0.0
         )
-    s = x0 + v0 / a - math.copysign(big_b / (a * a), v0) * math.log1p(a * abs(v0) / big_b)
-    # sigma: sign of the first arc's input; on the curve (s == 0) the first arc is empty
-    sigma = -math.copysign(1.0, s) if s != 0.0 else math.copysign(1.0, v0)
+    s, s_mag = _s2(a, big_b, x0, v0)
+    # sigma: sign of the first arc's input. On the switching curve (|s| within rounding of its
+    # terms) the first arc is empty: without this snap a rounding error in s of the wrong sign
+    # would give a spurious overshoot arc whose speed grows like sqrt(|s|).
+    # (x0 = y0 - target carries the rounding of y0 and target, hence their magnitudes.)
+    on_curve = abs(s) <= 32.0 * _EPS * (s_mag + abs(y0) + abs(target))
+    sigma = math.copysign(1.0, v0) if on_curve else -math.copysign(1.0, s)
     p = sigma * a * v0 / big_b
-    z = sigma * a * (a * x0 + v0) / big_b
-    ez = math.exp(z)
-    q = math.sqrt(max(0.0, -math.expm1(z) + p * ez))
+    zeta = sigma * a * a * x0 / big_b
+    z = p + zeta
+    q = math.sqrt(max(0.0, -math.expm1(zeta) + _g(p) * math.exp(zeta)))
     lq = math.log1p(q)
-    t1 = max(0.0, (lq - z) / a)
+    t1 = 0.0 if on_curve else max(0.0, (lq - z) / a)
     t2 = lq / a
     c2 = -sigma * big_b
     v_sw = sigma * q * big_b / a
