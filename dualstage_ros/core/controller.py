@@ -120,18 +120,23 @@ class ObserverConfig:
 class NullMotionConfig:
     """Dynamically consistent null motion ``u_n = [-b2, b1]^T/(b1+b2) gamma`` (ERRATA, eq 19).
 
-    ``gamma = kp (y2_ref - y2) - kd y2'`` is a normalized input. Seen by the relative fine
-    position (with the end point held), it adds the stiffness ``c kp`` [1/s^2] and damping
-    ``c kd`` [1/s] where ``c = b1 b2 / (b1 + b2)`` (8.63 m/s^2 for the paper's values); the
-    defaults give ``sqrt(c kp) = 93 rad/s`` (about the coarse bandwidth ``lambda_coarse``, well
-    below the end-point bandwidth) and damping ratio ``c kd / (2 sqrt(c kp)) = 0.93``.
+    ``gamma = kp (y2_ref - y2) - kd y2'`` is a normalized input. With the end point held
+    (``y2 - y2_ref = -e1``) it adds the stiffness ``c kp`` [1/s^2] and damping ``c kd`` [1/s] to
+    the coarse error dynamics, ``c = b1 b2 / (b1 + b2)`` (8.63 m/s^2 for the paper's values)::
+
+        e1'' + (lambda_1 + P_1 + c kd) e1' + (lambda_1 P_1 + c kp) e1 = 0
+
+    so the fine stage returns to neutral with that bandwidth instead of ``lambda_1``. The
+    defaults give, for the paper's values, a double root at about -200 rad/s (``2 lambda_1``;
+    damping ratio 0.99), twice the coarse bandwidth and well below the end-point bandwidth of
+    500 rad/s, with a small input (``gamma`` = 0.035 per 10 um of fine offset).
     """
 
     enabled: bool = param(True, "add the dynamically consistent null motion u_n (eq 29)")
     kp: float = param(
-        1000.0, "null-motion stiffness on the fine position", unit="1/m", lo=0.0, hi=1.0e9
+        3500.0, "null-motion stiffness on the fine position", unit="1/m", lo=0.0, hi=1.0e9
     )
-    kd: float = param(20.0, "null-motion damping on the fine velocity", unit="s/m", lo=0.0, hi=1e7)
+    kd: float = param(23.0, "null-motion damping on the fine velocity", unit="s/m", lo=0.0, hi=1e7)
     y2_ref_m: float = param(
         0.0, "neutral position of the fine stage (relative to the carriage)", unit="m", lo=-1, hi=1
     )
@@ -802,7 +807,6 @@ def check_stability(
     nominal = _check_model(nominal)
     config = _check_config(config)
     dt = _check_dt(dt)
-    plant = nominal if plant is None else _check_model(plant)
     action = config.on_unstable if on_unstable is None else on_unstable
     if action not in ("error", "warn", "ignore"):
         raise ConfigurationError(
