@@ -130,7 +130,7 @@ def _coarse_default() -> StagePerturbationConfig:
 def _fine_default() -> StagePerturbationConfig:
     return StagePerturbationConfig(
         friction=FrictionConfig(coulomb=0.02, stribeck=0.0, viscous=0.05),
-        step=StepDisturbanceConfig(amplitude=-0.08, time_s=0.06),
+        step=StepDisturbanceConfig(amplitude=-0.08, time_s=0.03),
         sine=SineDisturbanceConfig(amplitude=0.05, frequency_hz=10.0),
     )
 

@@ -614,7 +614,13 @@ class BatchPlant:
             dists.append([col(dcon, j) for j in range(6)])
         self._cs = per_stage
         self._fric = masks
+        self._any_fric = [bool(m.any()) for m in masks]
+        self._any_strib = [
+            bool((m & (cs[9] != 0.0)).any()) for m, cs in zip(masks, per_stage, strict=True)
+        ]
         self._ds = dists
+        self._sine = [d[3] != 0.0 for d in dists]
+        self._any_sine = [bool(m.any()) for m in self._sine]
         self._smax = np.array([c.fine_stroke_m for c in cfgs], dtype=np.float64)
         self._q = np.array([c.encoder.resolution_m for c in cfgs], dtype=np.float64)
         self._sig = np.array([c.encoder.noise_std_m for c in cfgs], dtype=np.float64)
@@ -752,13 +758,17 @@ class BatchPlant:
     ) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Vectorized :func:`_advance` for stage ``j`` (0 coarse, 1 fine)."""
         _a, _b, e, fy, gv, gy, _fr, fc, fs, ds, vsi2, fvh, _h = self._cs[j]
+        if not self._any_fric[j]:
+            yn = y + fy * v + gy * drive
+            return yn, e * v + gv * drive, 0.0 - fvh * (yn - y)
         fric = self._fric[j]
         moving = v != 0.0
         s = np.where(moving, np.where(v > 0.0, 1.0, -1.0), np.where(drive > 0.0, 1.0, -1.0))
         stuck = fric & ~moving & (np.abs(drive) <= fs)
-        fr = np.where(moving, -s * (fc + ds * np.exp(-v * v * vsi2)), -s * fs)
-        strib = fric & ~stuck & (ds != 0.0)
-        if np.any(strib):
+        level = fc + ds * np.exp(-v * v * vsi2) if self._any_strib[j] else fc
+        fr = np.where(moving, -s * level, -s * fs)
+        if self._any_strib[j]:
+            strib = fric & ~stuck & (ds != 0.0)
             vp = e * v + gv * (drive + fr)
             vm = 0.5 * (v + vp)
             corr = strib & (vp * s > 0.0)
@@ -784,9 +794,8 @@ class BatchPlant:
     def _disturbance(self, j: int, tm: float) -> FloatArray:
         sa, on, off, wa, om, ph = self._ds[j]
         d = np.where((on <= tm) & (tm < off), sa, 0.0)
-        sine = wa != 0.0
-        if np.any(sine):
-            d = np.where(sine, d + wa * np.sin(om * tm + ph), d)
+        if self._any_sine[j]:
+            d = np.where(self._sine[j], d + wa * np.sin(om * tm + ph), d)
         return d
 
     def step(self, u1: ArrayLike, u2: ArrayLike) -> NDArray[np.int8]:
