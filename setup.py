@@ -32,5 +32,8 @@ setup(
             "bag_player = dualstage_ros.nodes.bag_player:main",
             "dualstage_composed = dualstage_ros.nodes.composed:main",
         ],
+        "dualstage_ros.drivers": [
+            "sim = dualstage_ros.drivers.sim:SimulatedStage",
+        ],
     },
 )

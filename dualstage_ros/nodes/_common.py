@@ -1,0 +1,129 @@
+"""Shared plumbing of the node executables: spec helpers, real-time priority, the spin loop.
+
+Every node's ``main()`` runs :func:`run_nodes`: ``rclpy.init``; build the node(s); one
+``EventsExecutor`` driven by ``spin_once(timeout_sec=...)`` (its ``spin()`` busy-loops) until a node
+says it is done; ``KeyboardInterrupt`` / ``ExternalShutdownException`` end it quietly; a
+:class:`DualStageError` at start-up (bad parameter, unstable gains, unknown driver) is printed as
+``<node>: error: <reason>`` and the process exits with status 2 -- a node with a bad
+configuration never starts moving. ``destroy_node`` and ``rclpy.try_shutdown`` always run.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import sys
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import rclpy
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+
+from ..core.errors import DualStageError
+from ..core.model import DualStageModel
+from ..core.simulate import SimConfig
+from ..core.spec import ParamSpec, flat_specs, flat_specs_one
+from ..params import node_spec
+
+__all__ = [
+    "MODES",
+    "common_specs",
+    "mode_spec",
+    "rt_priority_spec",
+    "run_nodes",
+    "set_rt_priority",
+    "steady_clock",
+]
+
+MODES = ("lockstep", "realtime")
+
+
+def mode_spec() -> ParamSpec:
+    return node_spec(
+        "mode",
+        "lockstep",
+        "lockstep: deterministic, paced by the stage over /clock; realtime: wall-clock timers",
+        choices=MODES,
+    )
+
+
+def rt_priority_spec() -> ParamSpec:
+    return node_spec(
+        "rt_priority",
+        0,
+        "SCHED_FIFO priority of the process where permitted (0 = off, normal scheduling)",
+        lo=0,
+        hi=99,
+    )
+
+
+def common_specs(with_nominal: bool = True) -> dict[str, ParamSpec]:
+    """``control_rate_hz`` (+ ``nominal.*``), ``mode``, ``rt_priority``."""
+    specs: dict[str, ParamSpec] = {"control_rate_hz": flat_specs_one(SimConfig, "control_rate_hz")}
+    if with_nominal:
+        specs.update(flat_specs(DualStageModel, "nominal."))
+    specs["mode"] = mode_spec()
+    specs["rt_priority"] = rt_priority_spec()
+    return specs
+
+
+def steady_clock() -> Clock:
+    """A steady (wall, monotonic) clock for timers that must tick even on sim time."""
+    return Clock(clock_type=ClockType.STEADY_TIME)
+
+
+def set_rt_priority(node: Node, priority: int) -> bool:
+    """``SCHED_FIFO`` at ``priority`` for this process where permitted; logs the outcome."""
+    if priority <= 0:
+        return False
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (PermissionError, OSError, AttributeError) as exc:
+        node.get_logger().warning(f"rt_priority = {priority}: SCHED_FIFO not permitted ({exc})")
+        return False
+    node.get_logger().info(f"running with SCHED_FIFO priority {priority}")
+    return True
+
+
+def run_nodes(
+    name: str,
+    factory: Callable[[], Sequence[Node]],
+    args: Sequence[str] | None = None,
+    done: Callable[[], bool] | None = None,
+    exit_code: Callable[[], int] | None = None,
+) -> int:
+    """Init rclpy, build the nodes, spin them on one EventsExecutor until ``done()``."""
+    from rclpy.experimental import EventsExecutor
+
+    rclpy.init(args=list(args) if args is not None else None)
+    nodes: list[Node] = []
+    code = 0
+    try:
+        nodes = list(factory())
+        executor: Any = EventsExecutor()
+        for n in nodes:
+            executor.add_node(n)
+        spin_once = executor.spin_once
+        ok = rclpy.ok
+        while ok() and not (done is not None and done()):
+            spin_once(timeout_sec=0.05)
+        if exit_code is not None:
+            code = exit_code()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except DualStageError as exc:
+        print(f"{name}: error: {exc}", file=sys.stderr, flush=True)
+        code = 2
+    finally:
+        for n in nodes:
+            with contextlib.suppress(Exception):  # shutting down: never mask the exit status
+                n.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+def monotonic_ns() -> int:
+    return time.monotonic_ns()

@@ -1,0 +1,51 @@
+"""All three nodes in one process on one EventsExecutor (ROS 2 composition, Python style).
+
+``python -m dualstage_ros.nodes.composed --ros-args --params-file config/dualstage.yaml`` (or the
+``dualstage_composed`` executable) runs ``trajectory_generator``, ``pcsmc_controller`` and
+``stage_simulator`` with their usual names, parameters and topics (a ``-r __ns:=/axis`` remap
+moves all three), so the same YAML applies and, in lockstep, the result equals the separate
+processes (and ``core.simulate``) sample for sample. Messages still go through the middleware
+(intra-process round trips are ~3x faster than across processes here). The process exits when
+the stage's run is done and ``exit_when_done`` is true.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Sequence
+
+from rclpy.node import Node
+
+from ._common import run_nodes
+from .pcsmc_controller import PCSMCControllerNode
+from .stage_simulator import StageSimulator
+from .trajectory_generator import TrajectoryGenerator
+
+__all__ = ["build_nodes", "main"]
+
+
+def build_nodes() -> tuple[TrajectoryGenerator, PCSMCControllerNode, StageSimulator]:
+    """The three nodes (the stage configured and activated when ``autostart``)."""
+    traj = TrajectoryGenerator()
+    ctrl = PCSMCControllerNode()
+    stage = StageSimulator()
+    stage.autostart()
+    return traj, ctrl, stage
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    holder: list[StageSimulator] = []
+
+    def factory() -> list[Node]:
+        nodes = build_nodes()
+        holder.append(nodes[2])
+        return list(nodes)
+
+    def done() -> bool:
+        return bool(holder) and holder[0].done and holder[0].cfg.exit_when_done
+
+    return run_nodes("dualstage_composed", factory, args, done=done)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

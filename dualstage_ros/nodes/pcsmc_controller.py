@@ -1,0 +1,272 @@
+"""``pcsmc_controller`` node: the PCSMC controller of the core (``core.controller``) over ROS.
+
+Subscribes ``joint_states`` (stage state) and ``reference``; publishes ``command``
+(std_msgs/Float64MultiArray ``[u1, u2]``, label ``"u1,u2"``, plus the stamp of the state it
+answers, see ``conversions``) and ``controller_state`` (``PCSMCController.INTERNAL_LABELS``).
+
+Pairing (parameter ``loop_mode``; named so because ``mode`` is the core's ``dual|coarse_only``):
+
+- ``lockstep``: state and reference are paired by stamp; ``PCSMCController.step`` runs once per
+  stamp (whichever of the two arrives second triggers it). A state whose stamp was already
+  answered re-publishes the cached command (the observer never steps twice); older stamps are
+  ignored.
+- ``realtime``: every state is answered at once with the newest reference propagated to the
+  state's stamp (second order, ``r(t_s) = r + v dt + a dt^2 / 2``, ``v + a dt``, ``a``); before any
+  reference the command is zero. The applied input echoed in ``joint_states.effort`` is handed to
+  the observer, so a late command does not corrupt the perturbation estimate.
+
+The first valid state calls ``controller.reset(y1, y2)``: the controller starts bumplessly from
+where the stage is (the trajectory generator's ``start_from_measured`` does the same for the
+reference). A malformed state (names, lengths, NaN) is answered with a zero command (when its
+stamp is readable) and counted; the node never crashes on input. Velocity may be empty
+(position-only hardware: the controller estimates it, ``velocity_source``).
+
+Parameters: ``control_rate_hz``, ``nominal.*``, every ``flat_specs(ControllerConfig)`` name,
+``loop_mode``, ``rt_priority``. The gains are checked against the discrete-time stability bound
+at start-up and on every change (``on_unstable``: ``error`` refuses, ``warn`` logs loudly).
+"""
+
+from __future__ import annotations
+
+import sys
+import warnings
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+
+from .. import qos
+from ..conversions import (
+    fill_command,
+    fill_internals,
+    joint_states_to_sample,
+    make_command,
+    make_internals,
+    reference_from_msg,
+)
+from ..core.controller import (
+    INTERNAL_LABELS,
+    ControllerConfig,
+    PCSMCController,
+    StabilityReport,
+    check_stability,
+)
+from ..core.errors import DualStageError
+from ..core.model import DualStageModel
+from ..core.simulate import period_ns
+from ..core.spec import from_flat
+from ..core.trajectory import RefSample
+from ..params import ParameterGuard, node_spec, prefixed_specs
+from ._common import MODES, common_specs, run_nodes, set_rt_priority
+
+__all__ = ["ControllerNodeConfig", "PCSMCControllerNode", "main"]
+
+NODE_NAME = "pcsmc_controller"
+
+
+@dataclass(frozen=True)
+class ControllerNodeConfig:
+    control_rate_hz: float
+    period_ns: int
+    nominal: DualStageModel
+    controller: ControllerConfig
+    loop_mode: str
+    rt_priority: int
+    stability: StabilityReport
+    warning: str
+
+
+def _specs() -> dict[str, Any]:
+    specs = common_specs()
+    del specs["mode"]
+    specs["loop_mode"] = node_spec(
+        "loop_mode",
+        "lockstep",
+        "lockstep: pair state and reference by stamp; realtime: newest reference propagated",
+        choices=MODES,
+    )
+    specs.update(prefixed_specs(ControllerConfig))
+    return specs
+
+
+def _build(v: Mapping[str, Any]) -> ControllerNodeConfig:
+    nominal = from_flat(DualStageModel, v, "nominal.", strict=False)
+    ctrl = from_flat(
+        ControllerConfig, {k: v[k] for k in v if k in prefixed_specs(ControllerConfig)}
+    )
+    rate = float(v["control_rate_hz"])
+    pns = period_ns(rate)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        report = check_stability(nominal, ctrl, pns * 1e-9)  # raises StabilityError on "error"
+    text = "; ".join(str(w.message) for w in caught)
+    return ControllerNodeConfig(
+        rate, pns, nominal, ctrl, str(v["loop_mode"]), int(v["rt_priority"]), report, text
+    )
+
+
+class PCSMCControllerNode(Node):
+    """State + reference -> command over ``core.controller.PCSMCController`` (module doc)."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        self.params = ParameterGuard(
+            self,
+            _specs(),
+            _build,
+            read_only=("control_rate_hz", "loop_mode", "rt_priority"),
+            on_change=self._on_params,
+        )
+        cfg = self.params.config
+        self.cfg = cfg
+        self._report_stability(cfg)
+        self.lockstep = cfg.loop_mode == "lockstep"
+        set_rt_priority(self, cfg.rt_priority)
+        self.ctrl = PCSMCController(cfg.nominal, cfg.controller, cfg.period_ns * 1e-9)
+        self._started = False
+        self._answered: int = -1  # stamp of the last state answered
+        self._last_y = (0.0, 0.0)
+        self._last_u = (0.0, 0.0)
+        # lockstep pairing
+        self._refs: dict[int, RefSample] = {}
+        self._state_pending: Any = None  # StageSample waiting for its reference
+        # realtime: newest reference (stamp_ns, sample)
+        self._ref_stamp = 0
+        self._ref: RefSample | None = None
+        self.steps = 0
+        self.republished = 0
+        self.refused: dict[str, int] = {}
+        self._cmd = make_command()
+        self._state_msg = make_internals(INTERNAL_LABELS)
+        self._pub_cmd = self.create_publisher(Float64MultiArray, "command", qos.COMMAND)
+        self._pub_state = self.create_publisher(
+            Float64MultiArray, "controller_state", qos.CONTROLLER_STATE
+        )
+        self.create_subscription(JointState, "joint_states", self._on_state, qos.JOINT_STATES)
+        self.create_subscription(JointState, "reference", self._on_reference, qos.REFERENCE)
+
+    # -- helpers ------------------------------------------------------------------------------
+    def _report_stability(self, cfg: ControllerNodeConfig) -> None:
+        if cfg.warning:
+            self.get_logger().error(cfg.warning)
+        else:
+            self.get_logger().info(f"stability: {cfg.stability.message}")
+
+    def _refuse(self, reason: str, stamp: int | None) -> None:
+        n = self.refused.get(reason, 0) + 1
+        self.refused[reason] = n
+        if n == 1 or n % 1000 == 0:
+            self.get_logger().warning(f"joint_states refused ({reason}), x{n}: holding zero")
+        if stamp is not None and stamp > self._answered:
+            self._publish(0.0, 0.0, stamp, None)
+
+    def _publish(self, u1: float, u2: float, stamp: int, internals: Sequence[float] | None) -> None:
+        fill_command(self._cmd, u1, u2, stamp)
+        self._pub_cmd.publish(self._cmd)
+        self._answered = stamp
+        self._last_u = (u1, u2)
+        if internals is not None:
+            fill_internals(self._state_msg, internals)
+            self._pub_state.publish(self._state_msg)
+
+    def _step(self, sample: Any, ref: RefSample, applied: tuple[float, float] | None) -> None:
+        y1, y2 = sample.positions
+        vel = sample.velocities
+        if not self._started:
+            self.ctrl.reset(y1, y2)
+            self._started = True
+        try:
+            if vel is None:
+                out = self.ctrl.step(y1, y2, None, None, ref, applied)
+            else:
+                out = self.ctrl.step(y1, y2, vel[0], vel[1], ref, applied)
+        except DualStageError as exc:  # e.g. velocity required but absent
+            self._refuse(str(exc), sample.stamp_ns)
+            return
+        self._last_y = (y1, y2)
+        self.steps += 1
+        u = out.u
+        self._publish(u[0], u[1], sample.stamp_ns, out.internals)
+
+    # -- callbacks ----------------------------------------------------------------------------
+    def _on_state(self, msg: JointState) -> None:
+        st = msg.header.stamp
+        stamp = st.sec * 1_000_000_000 + st.nanosec
+        if stamp == self._answered:  # lockstep re-publish of an answered state
+            self._pub_cmd.publish(self._cmd)
+            self.republished += 1
+            return
+        if stamp < self._answered:
+            self._refuse("non-monotonic stamp", None)
+            return
+        try:
+            sample = joint_states_to_sample(msg)
+        except DualStageError as exc:
+            self._refuse(str(exc).split(":")[0], stamp)
+            return
+        if self.lockstep:
+            ref = self._refs.pop(stamp, None)
+            if ref is None:
+                self._state_pending = sample
+                return
+            self._state_pending = None
+            self._step(sample, ref, None)
+            if self._refs:
+                self._refs = {k: r for k, r in self._refs.items() if k > stamp}
+            return
+        r = self._ref
+        if r is None:
+            self._publish(0.0, 0.0, stamp, None)
+            return
+        dt = (stamp - self._ref_stamp) * 1e-9
+        acc = r.acceleration
+        ref = RefSample(r.position + (r.velocity + 0.5 * acc * dt) * dt, r.velocity + acc * dt, acc)
+        applied = sample.applied
+        if not (applied[0] == applied[0] and applied[1] == applied[1]):  # NaN: not reported
+            applied = None
+        self._step(sample, ref, applied if self._started else None)
+
+    def _on_reference(self, msg: JointState) -> None:
+        try:
+            stamp, ref = reference_from_msg(msg)
+        except DualStageError as exc:
+            n = self.refused.get("reference", 0) + 1
+            self.refused["reference"] = n
+            if n == 1 or n % 1000 == 0:
+                self.get_logger().warning(f"reference refused: {exc}")
+            return
+        if not self.lockstep:
+            if stamp >= self._ref_stamp:
+                self._ref_stamp = stamp
+                self._ref = ref
+            return
+        if stamp <= self._answered:
+            return
+        pending = self._state_pending
+        if pending is not None and pending.stamp_ns == stamp:
+            self._state_pending = None
+            self._step(pending, ref, None)
+            return
+        self._refs[stamp] = ref
+        if len(self._refs) > 1000:  # bounded: drop the oldest
+            del self._refs[min(self._refs)]
+
+    def _on_params(self, cfg: ControllerNodeConfig, names: tuple[str, ...]) -> None:
+        self._report_stability(cfg)
+        self.cfg = cfg
+        ctrl = PCSMCController(cfg.nominal, cfg.controller, cfg.period_ns * 1e-9)
+        if self._started:
+            ctrl.reset(self._last_y[0], self._last_y[1], self._last_u[0], self._last_u[1])
+        self.ctrl = ctrl
+        self.get_logger().info(f"parameters {', '.join(names)} changed: controller rebuilt")
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    return run_nodes(NODE_NAME, lambda: [PCSMCControllerNode()], args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,556 @@
+"""``stage_simulator`` node: a managed (lifecycle) host for a :class:`StageDriver`.
+
+The host owns timing, command validation, the topic contract and the loop statistics; the
+driver (parameter ``driver``: ``"sim"`` = :class:`SimulatedStage`, an entry point name in group
+``dualstage_ros.drivers`` or ``"module:Class"``) only reads, writes, advances and stops. The
+driver's ``parameter_specs()`` are declared as node parameters (``SimulatedStage``:
+``flat_specs(PlantConfig)``, the ``stage_simulator`` section of the YAML).
+
+Lifecycle: ``configure`` loads and configures the driver and creates the publishers;
+``activate`` starts the loop; ``deactivate`` stops it and zeroes the output; ``cleanup`` closes
+the driver; ``shutdown`` stops and closes. With ``autostart`` (default true) the node configures
+and activates itself, so it also runs without a lifecycle manager.
+
+``mode = lockstep`` (deterministic, DESIGN.md protocol): before step 0 the host waits until the
+controller (a ``command`` publisher and a ``joint_states`` subscriber), the trajectory node (a
+``reference`` publisher and a ``/clock`` subscriber) and, with ``wait_for_recorder``, a second
+``joint_states`` subscriber exist. Step k: publish ``/clock`` = t_k and ``joint_states`` stamped
+t_k = k * period_ns; on the ``command`` for t_k apply it for one period (``write`` +
+``advance``), k += 1. No command within ``lockstep_timeout_s`` (wall) re-publishes step k.
+``real_time_factor`` > 0 paces the steps (1 = sim time runs at wall-clock speed). The run ends
+after the state of the last sample ``k = floor(duration_ns / period_ns)`` has been answered (the
+offline simulator's sample count); ``duration_s = 0`` runs forever. With ``exit_when_done`` the
+process exits 0 then.
+
+``mode = realtime``: a steady wall-clock timer at ``control_rate_hz``. For a simulated driver each
+tick integrates the last period with the newest valid command (ZOH over the period, as in
+lockstep), then publishes the new state stamped with the wall clock (``time.time_ns()``). A tick
+at which no command answered the previous state is a deadline miss (the newest command is kept);
+state -> command latency is measured per command (the command echoes the state stamp). More
+than ``watchdog_periods`` periods without a valid command hold zero input. Hardware drivers
+(``simulated = False``) get each valid command written at once and are read at each tick.
+
+Commands that are NaN/inf, of the wrong length or beyond ``command_limit`` are refused (never
+reach the driver): the stage holds zero input and counts the reason. Statistics are logged at
+the end of the run (and at shutdown) and published on ``/diagnostics``.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from rclpy.duration import Duration
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+
+from .. import qos
+from ..conversions import (
+    command_stamp_ns,
+    fill_clock,
+    fill_joint_states,
+    make_clock,
+    make_joint_states,
+)
+from ..core.errors import ConfigurationError, DualStageError
+from ..core.safety import CommandCheck, SafetyConfig, Watchdog, check_command
+from ..core.simulate import period_ns
+from ..core.spec import ParamSpec, flat_specs
+from ..diagnostics import DiagnosticsPublisher, LoopStats, NodeHealth, health_status
+from ..drivers.base import DriverError, StageDriver, load_driver
+from ..params import ParameterGuard, _overrides, node_spec
+from ._common import common_specs, run_nodes, set_rt_priority, steady_clock
+
+__all__ = ["LatencyHistogram", "StageHostConfig", "StageSimulator", "main"]
+
+NODE_NAME = "stage_simulator"
+_OK = CommandCheck.OK
+
+
+@dataclass(frozen=True)
+class StageHostConfig:
+    control_rate_hz: float
+    period_ns: int
+    mode: str
+    driver: str
+    lockstep_timeout_s: float
+    real_time_factor: float
+    duration_s: float
+    exit_when_done: bool
+    autostart: bool
+    wait_for_recorder: bool
+    rt_priority: int
+    safety: SafetyConfig
+    driver_params: Mapping[str, Any]
+
+
+class LatencyHistogram:
+    """Fixed-bin latency histogram (10 us bins up to 100 ms): bounded memory for long runs."""
+
+    BIN_NS = 10_000
+    BINS = 10_000
+
+    def __init__(self) -> None:
+        self.counts = [0] * (self.BINS + 1)
+        self.n = 0
+        self.max_ns = 0
+
+    def add(self, ns: int) -> None:
+        i = ns // self.BIN_NS
+        self.counts[i if i < self.BINS else self.BINS] += 1
+        self.n += 1
+        if ns > self.max_ns:
+            self.max_ns = ns
+
+    def percentile_ms(self, q: float) -> float:
+        """Upper edge of the bin holding the ``q`` quantile [ms] (nan when empty)."""
+        if self.n == 0:
+            return float("nan")
+        target = q * self.n
+        acc = 0
+        for i, c in enumerate(self.counts):
+            acc += c
+            if acc >= target and c:
+                return (i + 1) * self.BIN_NS * 1e-6
+        return self.max_ns * 1e-6
+
+
+def host_specs() -> dict[str, ParamSpec]:
+    specs = common_specs(with_nominal=False)
+    specs["driver"] = node_spec(
+        "driver",
+        "sim",
+        "stage driver: 'sim', an entry point name (dualstage_ros.drivers) or 'module:Class'",
+    )
+    specs["lockstep_timeout_s"] = node_spec(
+        "lockstep_timeout_s",
+        0.5,
+        "lockstep: re-publish the current step when no command arrived within this wall time",
+        unit="s",
+        lo=0.001,
+        hi=60.0,
+    )
+    specs["real_time_factor"] = node_spec(
+        "real_time_factor",
+        0.0,
+        "lockstep pacing: sim time / wall time (0 = as fast as possible)",
+        lo=0.0,
+        hi=1000.0,
+    )
+    specs["duration_s"] = node_spec(
+        "duration_s",
+        0.0,
+        "end the run after this sim time (0 = run forever)",
+        unit="s",
+        lo=0.0,
+        hi=1e6,
+    )
+    specs["exit_when_done"] = node_spec(
+        "exit_when_done", False, "exit the process (status 0) when the run has ended"
+    )
+    specs["autostart"] = node_spec(
+        "autostart", True, "configure and activate at start-up (no lifecycle manager needed)"
+    )
+    specs["wait_for_recorder"] = node_spec(
+        "wait_for_recorder",
+        False,
+        "lockstep: before step 0 also wait for a second joint_states subscriber (the recorder)",
+    )
+    specs.update(flat_specs(SafetyConfig))
+    return specs
+
+
+class StageSimulator(LifecycleNode):
+    """Lifecycle host of a stage driver (module doc)."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        hspecs = host_specs()
+        spec_text = str(_overrides(self).get("driver", "sim"))
+        self.driver_cls: type[StageDriver] = load_driver(spec_text)
+        dspecs = self.driver_cls.parameter_specs()
+        clash = sorted(set(dspecs) & set(hspecs))
+        if clash:
+            raise ConfigurationError(
+                f"driver {spec_text!r} declares parameter(s) {', '.join(clash)} of the host"
+            )
+        specs = {**hspecs, **dspecs}
+        dnames = tuple(dspecs)
+
+        def build(v: Mapping[str, Any]) -> StageHostConfig:
+            rate = float(v["control_rate_hz"])
+            safety = SafetyConfig(
+                watchdog_periods=int(v["watchdog_periods"]),
+                command_limit=float(v["command_limit"]),
+                stop_margin_m=float(v["stop_margin_m"]),
+            )
+            return StageHostConfig(
+                rate,
+                period_ns(rate),
+                str(v["mode"]),
+                str(v["driver"]),
+                float(v["lockstep_timeout_s"]),
+                float(v["real_time_factor"]),
+                float(v["duration_s"]),
+                bool(v["exit_when_done"]),
+                bool(v["autostart"]),
+                bool(v["wait_for_recorder"]),
+                int(v["rt_priority"]),
+                safety,
+                {k: v[k] for k in dnames},
+            )
+
+        self.params = ParameterGuard(
+            self,
+            specs,
+            build,
+            read_only=("control_rate_hz", "mode", "driver", "rt_priority", *dnames),
+            on_change=self._on_params,
+        )
+        self.cfg: StageHostConfig = self.params.config
+        if self.driver_cls.simulated:
+            # validate the driver configuration now: a bad plant never reaches configure
+            probe = self.driver_cls()
+            try:
+                probe.configure(self.cfg.driver_params, self.cfg.period_ns)
+            finally:
+                probe.close()
+        set_rt_priority(self, self.cfg.rt_priority)
+        self.driver: StageDriver | None = None
+        self.done = False
+        self.active = False
+        self.lockstep = self.cfg.mode == "lockstep"
+        self._pub_clock: Any = None
+        self._pub_js: Any = None
+        self._sub_cmd: Any = None
+        self._timers: list[Any] = []
+        self._diag: DiagnosticsPublisher | None = None
+        self._reset_counters()
+
+    # -- counters ---------------------------------------------------------------------------
+    def _reset_counters(self) -> None:
+        self.k = 0
+        self.steps = 0
+        self.republished = 0
+        self.stale_commands = 0
+        self.refused: dict[str, int] = {}
+        self.misses = 0
+        self.ticks = 0
+        self.latency = LatencyHistogram()
+        self.stats = LoopStats()
+        self._u = (0.0, 0.0)
+        self._waiting = False
+        self._started = False
+        self._sent_mono = 0
+        self._pub_stamp = -1
+        self._answered = -1
+        self._wall0 = 0
+        self._last_k = -1
+
+    # -- lifecycle ----------------------------------------------------------------------------
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        try:
+            drv = self.driver_cls()
+            drv.configure(self.cfg.driver_params, self.cfg.period_ns)
+        except DualStageError as exc:
+            self.get_logger().error(f"configure failed: {exc}")
+            return TransitionCallbackReturn.FAILURE
+        self.driver = drv
+        self._sample = drv.read()
+        self._js = make_joint_states(self._sample.velocities is not None)
+        self._clock_msg = make_clock()
+        self._pub_js = self.create_publisher(JointState, "joint_states", qos.JOINT_STATES)
+        if self.lockstep:
+            self._pub_clock = self.create_publisher(Clock, "/clock", qos.CLOCK)
+        self._sub_cmd = self.create_subscription(
+            Float64MultiArray, "command", self._on_command, qos.COMMAND
+        )
+        self._watchdog = Watchdog(self.cfg.safety.watchdog_periods, self.cfg.period_ns)
+        if self.cfg.duration_s > 0.0:
+            self._last_k = round(self.cfg.duration_s * 1e9) // self.cfg.period_ns
+        else:
+            self._last_k = -1
+        if self._diag is None:
+            self._diag = DiagnosticsPublisher(self, self._collect_diagnostics)
+        self.get_logger().info(
+            f"configured: driver {drv.name!r}, {self.cfg.mode}, {self.cfg.control_rate_hz:g} Hz"
+        )
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self.active = True
+        clk = steady_clock()
+        if self.lockstep:
+            self._timers.append(self.create_timer(0.005, self._wait_for_peers, clock=clk))
+        else:
+            self._timers.append(
+                self.create_timer(self.cfg.period_ns * 1e-9, self._on_tick, clock=clk)
+            )
+        self.get_logger().info("activated")
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._stop_loop()
+        self.get_logger().info("deactivated: output zeroed")
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._close()
+        self._reset_counters()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._stop_loop()
+        self._close()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._stop_loop()
+        return TransitionCallbackReturn.SUCCESS
+
+    def autostart(self) -> None:
+        """Configure and activate when the ``autostart`` parameter is true."""
+        if not self.cfg.autostart:
+            return
+        if self.trigger_configure() != TransitionCallbackReturn.SUCCESS:
+            raise DriverError(f"{NODE_NAME}: configure failed (see the log)")
+        self.trigger_activate()
+
+    def _stop_loop(self) -> None:
+        self.active = False
+        self._waiting = False
+        for t in self._timers:
+            self.destroy_timer(t)
+        self._timers = []
+        if self.driver is not None:
+            self.driver.stop()
+            self._u = (0.0, 0.0)
+
+    def _close(self) -> None:
+        for ent, destroy in (
+            (self._sub_cmd, self.destroy_subscription),
+            (self._pub_js, self.destroy_publisher),
+            (self._pub_clock, self.destroy_publisher),
+        ):
+            if ent is not None:
+                destroy(ent)
+        self._sub_cmd = self._pub_js = self._pub_clock = None
+        if self.driver is not None:
+            self.driver.stop()
+            self.driver.close()
+            self.driver = None
+
+    # -- lockstep -------------------------------------------------------------------------
+    def peers_ready(self) -> bool:
+        """Controller, trajectory (and recorder) present on the contract topics."""
+        need = 2 if self.cfg.wait_for_recorder else 1
+        return (
+            self._pub_js.get_subscription_count() >= need
+            and self._pub_clock.get_subscription_count() >= 1
+            and self.count_publishers("command") >= 1
+            and self.count_publishers("reference") >= 1
+        )
+
+    def _wait_for_peers(self) -> None:
+        if self._started or not self.active or not self.peers_ready():
+            return
+        self._started = True
+        for t in self._timers:
+            self.destroy_timer(t)
+        clk = steady_clock()
+        period = min(self.cfg.lockstep_timeout_s, 0.1)
+        self._timers = [self.create_timer(period, self._check_timeout, clock=clk)]
+        self.get_logger().info("peers matched: starting lockstep at step 0")
+        self._wall0 = time.monotonic_ns()
+        self._publish_step()
+
+    def _publish_step(self) -> None:
+        drv = self.driver
+        assert drv is not None
+        sample = drv.read()
+        self._sample = sample
+        stamp = sample.stamp_ns
+        self._pub_clock.publish(fill_clock(self._clock_msg, stamp))
+        fill_joint_states(self._js, sample)
+        self._pub_js.publish(self._js)
+        self._pub_stamp = stamp
+        self._sent_mono = time.monotonic_ns()
+        self._waiting = True
+
+    def _check_timeout(self) -> None:
+        if not (self._waiting and self.active):
+            return
+        if time.monotonic_ns() - self._sent_mono > self.cfg.lockstep_timeout_s * 1e9:
+            self.republished += 1
+            if self.republished <= 3 or self.republished % 100 == 0:
+                self.get_logger().warning(
+                    f"no command for step {self.k} within {self.cfg.lockstep_timeout_s} s: "
+                    f"re-publishing (x{self.republished})"
+                )
+            self._pub_clock.publish(self._clock_msg)
+            self._pub_js.publish(self._js)
+            self._sent_mono = time.monotonic_ns()
+
+    # -- commands -------------------------------------------------------------------------
+    def _on_command(self, msg: Float64MultiArray) -> None:
+        if not self.active:
+            return
+        stamp = command_stamp_ns(msg)
+        data = msg.data
+        check = check_command(data, self.cfg.safety.command_limit)
+        if check is _OK:
+            u1 = data[0]
+            u2 = data[1]
+        else:
+            self._refuse(check.value)
+            u1 = u2 = 0.0
+        if self.lockstep:
+            if not self._waiting or (stamp is not None and stamp != self._pub_stamp):
+                self.stale_commands += 1
+                return
+            self._waiting = False
+            drv = self.driver
+            assert drv is not None
+            drv.write(u1, u2)
+            drv.advance(self.cfg.period_ns)
+            k = self.k
+            self.steps += 1
+            if k == self._last_k:
+                self._finish()
+                return
+            self.k = k + 1
+            rtf = self.cfg.real_time_factor
+            if rtf > 0.0:
+                due = self._wall0 + (k + 1) * self.cfg.period_ns / rtf
+                delay = (due - time.monotonic_ns()) * 1e-9
+                if delay > 0.0:
+                    time.sleep(delay)
+            self._publish_step()
+            return
+        # realtime
+        now = time.monotonic_ns()
+        if (stamp is None or stamp == self._pub_stamp) and self._answered != self._pub_stamp:
+            self._answered = self._pub_stamp
+            lat = now - self._sent_mono
+            self.latency.add(lat)
+            self.stats.latency(lat)
+        if check is _OK:
+            self._u = (u1, u2)
+            self._watchdog.feed(now)
+            if self.driver is not None and not self.driver.simulated:
+                self.driver.write(u1, u2)
+        else:
+            self._u = (0.0, 0.0)
+            if self.driver is not None and not self.driver.simulated:
+                self.driver.write(0.0, 0.0)
+
+    def _refuse(self, reason: str) -> None:
+        n = self.refused.get(reason, 0) + 1
+        self.refused[reason] = n
+        if n == 1 or n % 1000 == 0:
+            self.get_logger().warning(f"command refused ({reason}), x{n}: holding zero input")
+
+    # -- realtime ---------------------------------------------------------------------------
+    def _on_tick(self) -> None:
+        drv = self.driver
+        if drv is None or not self.active:
+            return
+        now = time.monotonic_ns()
+        self.ticks += 1
+        self.stats.tick(now)
+        if self._pub_stamp >= 0 and self._answered != self._pub_stamp:
+            self.misses += 1
+            self.stats.miss()
+        expired = self._watchdog.expired(now) and self._pub_stamp >= 0
+        if drv.simulated:
+            u1, u2 = (0.0, 0.0) if expired else self._u
+            drv.write(u1, u2)
+            drv.advance(self.cfg.period_ns)
+        elif expired:
+            drv.stop()
+        sample = drv.read()
+        self._sample = sample
+        stamp = time.time_ns() if drv.simulated else sample.stamp_ns
+        fill_joint_states(self._js, sample, stamp)
+        self._sent_mono = time.monotonic_ns()
+        self._pub_js.publish(self._js)
+        self._pub_stamp = stamp
+        if self._last_k >= 0 and self.ticks > self._last_k:
+            self._finish()
+
+    # -- end --------------------------------------------------------------------------------
+    def summary(self) -> dict[str, float]:
+        """Run statistics (steps, deadline misses, latency percentiles, refused commands)."""
+        out: dict[str, float] = {
+            "steps": float(self.steps),
+            "republished": float(self.republished),
+            "stale_commands": float(self.stale_commands),
+            "ticks": float(self.ticks),
+            "deadline_misses": float(self.misses),
+            "deadline_miss_fraction": self.misses / self.ticks if self.ticks else 0.0,
+            "latency_p50_ms": self.latency.percentile_ms(0.5),
+            "latency_p99_ms": self.latency.percentile_ms(0.99),
+            "latency_max_ms": self.latency.max_ns * 1e-6,
+        }
+        for reason, n in self.refused.items():
+            out[f"refused.{reason}"] = float(n)
+        return out
+
+    def _finish(self) -> None:
+        wall = (time.monotonic_ns() - self._wall0) * 1e-9 if self._wall0 else 0.0
+        self._stop_loop()
+        self.done = True
+        # let every subscriber (the recorder) acknowledge the last samples before an exit
+        for pub in (self._pub_js, self._pub_clock):
+            if pub is not None:
+                pub.wait_for_all_acked(Duration(seconds=2.0))
+        s = self.summary()
+        text = ", ".join(f"{k} {v:.6g}" for k, v in s.items())
+        rate = f", {self.steps / wall:.0f} steps/s" if self.lockstep and wall > 0 else ""
+        self.get_logger().info(f"run done ({self.cfg.mode}{rate}): {text}")
+
+    def _collect_diagnostics(self) -> list[Any]:
+        now = time.monotonic_ns()
+        health = NodeHealth(
+            loop=self.stats.snapshot(now),
+            expected_rate_hz=self.cfg.control_rate_hz,
+            watchdog_trips=self._watchdog.trips,
+            refused=dict(self.refused),
+            driver_status=self.driver.status() if self.driver is not None else {},
+            extra={"steps": self.steps, "republished": self.republished},
+        )
+        return [health_status(self.get_fully_qualified_name(), health)]
+
+    def _on_params(self, cfg: StageHostConfig, names: tuple[str, ...]) -> None:
+        self.cfg = cfg
+        if self.driver is not None:
+            self._watchdog = Watchdog(cfg.safety.watchdog_periods, cfg.period_ns)
+        if cfg.duration_s > 0.0:
+            self._last_k = round(cfg.duration_s * 1e9) // cfg.period_ns
+        else:
+            self._last_k = -1
+        self.get_logger().info(f"parameters {', '.join(names)} changed")
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    holder: list[StageSimulator] = []
+
+    def factory() -> list[StageSimulator]:
+        node = StageSimulator()
+        holder.append(node)
+        node.autostart()
+        return [node]
+
+    def done() -> bool:
+        return bool(holder) and holder[0].done and holder[0].cfg.exit_when_done
+
+    return run_nodes(NODE_NAME, factory, args, done=done)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

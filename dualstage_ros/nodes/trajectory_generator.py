@@ -1,0 +1,235 @@
+"""``trajectory_generator`` node: the time-optimal bang-bang reference (``core.trajectory``).
+
+Publishes ``reference`` (sensor_msgs/JointState: name [endpoint], position [m], velocity [m/s],
+effort = [acceleration m/s^2], stamp = the time the sample is for):
+
+- lockstep: once per ``/clock`` tick, stamped with the tick, ``ReferenceGenerator.sample(t_k)``
+  (the same tick again re-publishes the same sample: the stage's re-publish after a timeout);
+- realtime: on a steady wall-clock timer at ``control_rate_hz``, stamped with the wall-clock time
+  (``time.time_ns()``, the stage's clock). The reference's time axis starts at the stamp of the
+  first ``joint_states`` received (so the move starts when the stage does); before that it rests
+  at the start position.
+
+``goal`` (std_msgs/Float64, metres) re-plans at any time from the reference state at the current
+time (eq 7, ``ReferenceGenerator.set_goal``); non-finite goals are refused and logged.
+
+Start position: ``start_position_m`` (parameter) unless ``start_from_measured`` is true; then the
+generator waits for the first ``joint_states`` and starts at rest at the measured end point
+``y1 + y2`` (bumpless start when the stage is not where the configuration says, e.g. after a
+restart). Parameters: ``control_rate_hz``, ``nominal.*`` (the coarse model shapes the
+reference), every ``flat_specs(TrajectoryConfig)`` name, ``mode``, ``start_from_measured``,
+``rt_priority``. A run-time change of the trajectory parameters restarts the plan at the current
+time from the current reference position.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
+
+from .. import qos
+from ..conversions import (
+    fill_reference,
+    goal_value,
+    joint_states_to_sample,
+    make_reference,
+    time_to_ns,
+)
+from ..core.errors import DualStageError
+from ..core.model import DualStageModel
+from ..core.simulate import period_ns
+from ..core.spec import from_flat
+from ..core.trajectory import ReferenceGenerator, TrajectoryConfig
+from ..params import ParameterGuard, node_spec, prefixed_specs
+from ._common import common_specs, run_nodes, set_rt_priority, steady_clock
+
+__all__ = ["TrajectoryGenerator", "TrajectoryNodeConfig", "main"]
+
+NODE_NAME = "trajectory_generator"
+
+
+@dataclass(frozen=True)
+class TrajectoryNodeConfig:
+    control_rate_hz: float
+    period_ns: int
+    nominal: DualStageModel
+    trajectory: TrajectoryConfig
+    mode: str
+    start_from_measured: bool
+    rt_priority: int
+
+
+def _specs() -> dict[str, Any]:
+    specs = common_specs()
+    specs.update(prefixed_specs(TrajectoryConfig))
+    specs["start_from_measured"] = node_spec(
+        "start_from_measured",
+        False,
+        "start at rest at the first measured end point y1 + y2 instead of start_position_m",
+    )
+    return specs
+
+
+def _build(v: Mapping[str, Any]) -> TrajectoryNodeConfig:
+    nominal = from_flat(DualStageModel, v, "nominal.", strict=False)
+    traj = from_flat(
+        TrajectoryConfig, {k: v[k] for k in v if k in prefixed_specs(TrajectoryConfig)}
+    )
+    rate = float(v["control_rate_hz"])
+    return TrajectoryNodeConfig(
+        rate,
+        period_ns(rate),
+        nominal,
+        traj,
+        str(v["mode"]),
+        bool(v["start_from_measured"]),
+        int(v["rt_priority"]),
+    )
+
+
+class TrajectoryGenerator(Node):
+    """Reference publisher over ``core.trajectory.ReferenceGenerator`` (see module doc)."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        self.params = ParameterGuard(
+            self,
+            _specs(),
+            _build,
+            read_only=("control_rate_hz", "mode", "rt_priority"),
+            on_change=self._on_params,
+        )
+        cfg = self.params.config
+        self.cfg = cfg
+        self.lockstep = cfg.mode == "lockstep"
+        set_rt_priority(self, cfg.rt_priority)
+        self.gen: ReferenceGenerator | None = None
+        if not cfg.start_from_measured:
+            self.gen = ReferenceGenerator(cfg.nominal.coarse, cfg.trajectory, t0=0.0)
+        self._msg = make_reference()
+        self._last_stamp: int | None = None
+        self._pending_tick: int | None = None
+        self._t0_ns: int | None = None  # realtime: stamp of the first joint_states
+        self.published = 0
+        self.goals_accepted = 0
+        self.goals_refused = 0
+        self._pub = self.create_publisher(JointState, "reference", qos.REFERENCE)
+        self.create_subscription(Float64, "goal", self._on_goal, qos.GOAL)
+        self._state_sub: Any = None
+        if cfg.start_from_measured or not self.lockstep:
+            self._state_sub = self.create_subscription(
+                JointState, "joint_states", self._on_state, qos.JOINT_STATES
+            )
+        if self.lockstep:
+            self.create_subscription(Clock, "/clock", self._on_clock, qos.CLOCK)
+        else:
+            self.create_timer(cfg.period_ns * 1e-9, self._on_timer, clock=steady_clock())
+
+    # -- time ---------------------------------------------------------------------------------
+    def now_s(self) -> float:
+        """Current time on the reference's axis [s]."""
+        if self.lockstep:
+            return (self._last_stamp or 0) * 1e-9
+        if self._t0_ns is None:
+            return 0.0
+        return (time.time_ns() - self._t0_ns) * 1e-9
+
+    # -- callbacks ----------------------------------------------------------------------------
+    def _on_clock(self, msg: Clock) -> None:
+        self._tick(time_to_ns(msg.clock))
+
+    def _tick(self, stamp: int) -> None:
+        """Publish the reference for sim time ``stamp`` [ns] (lockstep)."""
+        gen = self.gen
+        if gen is None:  # start_from_measured: wait for the state of this tick
+            self._pending_tick = stamp
+            return
+        if stamp != self._last_stamp:
+            fill_reference(self._msg, stamp, gen.sample(stamp * 1e-9))
+            self._last_stamp = stamp
+        self._pub.publish(self._msg)
+        self.published += 1
+
+    def _on_timer(self) -> None:
+        now = time.time_ns()
+        gen = self.gen
+        if gen is None:
+            return
+        t0 = self._t0_ns
+        t = 0.0 if t0 is None else (now - t0) * 1e-9
+        fill_reference(self._msg, now, gen.sample(t if t > 0.0 else 0.0))
+        self._last_stamp = now
+        self._pub.publish(self._msg)
+        self.published += 1
+
+    def _on_state(self, msg: JointState) -> None:
+        try:
+            sample = joint_states_to_sample(msg)
+        except DualStageError:
+            return
+        if self.gen is None:
+            y = sample.positions[0] + sample.positions[1]
+            traj = dataclasses.replace(self.cfg.trajectory, start_position_m=y)
+            t0 = sample.stamp_ns * 1e-9 if self.lockstep else 0.0
+            self.gen = ReferenceGenerator(self.cfg.nominal.coarse, traj, t0=t0)
+            self.get_logger().info(f"starting from the measured end point {y:.9g} m")
+        if not self.lockstep and self._t0_ns is None:
+            self._t0_ns = sample.stamp_ns
+        if self._pending_tick is not None and self._pending_tick == sample.stamp_ns:
+            tick, self._pending_tick = self._pending_tick, None
+            self._tick(tick)
+        if self.gen is not None and (self.lockstep or self._t0_ns is not None):
+            self.destroy_subscription(self._state_sub)
+            self._state_sub = None
+
+    def _on_goal(self, msg: Float64) -> None:
+        try:
+            target = goal_value(msg)
+        except DualStageError as exc:
+            self.goals_refused += 1
+            self.get_logger().warning(f"goal refused: {exc}")
+            return
+        if self.gen is None:
+            self.goals_refused += 1
+            self.get_logger().warning(
+                f"goal {target} m refused: no measured start position yet (start_from_measured)"
+            )
+            return
+        t = self.now_s()
+        result = self.gen.set_goal(target, t)
+        if result.ok:
+            self.goals_accepted += 1
+            self.get_logger().info(
+                f"goal {target:.9g} m at t = {t:.6f} s: {result.value}, "
+                f"move ends at {self.gen.end_time:.6f} s"
+            )
+        else:
+            self.goals_refused += 1
+            self.get_logger().warning(f"goal {target} m at t = {t:.6f} s refused: {result.value}")
+
+    def _on_params(self, cfg: TrajectoryNodeConfig, names: tuple[str, ...]) -> None:
+        self.cfg = cfg
+        t = self.now_s()
+        start = self.gen.sample(t).position if self.gen is not None else None
+        if start is None:
+            return
+        traj = dataclasses.replace(cfg.trajectory, start_position_m=start)
+        self.gen = ReferenceGenerator(cfg.nominal.coarse, traj, t0=t)
+        self.get_logger().info(f"parameters {', '.join(names)} changed: re-planned from {start} m")
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    return run_nodes(NODE_NAME, lambda: [TrajectoryGenerator()], args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,109 @@
+"""Multi-process node tests over real DDS (each process its own session, killed at the end).
+
+- lockstep: the three node processes reproduce ``core.simulate.simulate`` for the same
+  configuration to <= 1e-9 m in every sample (state, reference) and every command;
+- composed (one process, one executor): the same;
+- bad parameters: refused at start-up (non-zero exit naming the parameter and its range).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+from dds_harness import CONFIG, Collector, node_cmd, processes
+
+from dualstage_ros.config import load_sim_config
+from dualstage_ros.core.simulate import simulate
+
+pytestmark = pytest.mark.dds
+
+DURATION_S = 0.06  # the 5 mm move (~47 ms at alpha 0.9) and a short tail
+
+
+def _reference_run(duration_s: float = DURATION_S, **changes: object):  # type: ignore[no-untyped-def]
+    cfg = load_sim_config(CONFIG)
+    cfg = dataclasses.replace(cfg, duration_s=duration_s, **changes)
+    return cfg, simulate(cfg)
+
+
+def _check_equal(col: Collector, run, period_ns: int) -> None:  # type: ignore[no-untyped-def]
+    n = len(run.t)
+    stamps = [k * period_ns for k in range(n)]
+    missing = [s for s in stamps if s not in col.states or s not in col.commands]
+    assert not missing, f"{len(missing)} of {n} samples not seen, first {missing[:3]}"
+    y1 = np.array([col.states[s][0] for s in stamps])
+    y2 = np.array([col.states[s][1] for s in stamps])
+    u = np.array([col.commands[s] for s in stamps])
+    assert np.max(np.abs(y1 - run.y1)) <= 1e-9
+    assert np.max(np.abs(y2 - run.y2)) <= 1e-9
+    assert np.max(np.abs(u - run.u)) <= 1e-9
+    refs = [s for s in stamps if s in col.refs]
+    assert len(refs) >= n - 1
+    yr = np.array([col.refs[s][0] for s in refs])
+    idx = [s // period_ns for s in refs]
+    assert np.max(np.abs(yr - run.yr[idx])) <= 1e-9
+    # the move really happened (not a trivially equal standstill)
+    assert abs(y1[-1] + y2[-1] - 0.005) < 1e-4
+
+
+STAGE_LOCKSTEP = {"duration_s": DURATION_S, "exit_when_done": True, "wait_for_recorder": True}
+
+
+def test_lockstep_three_processes_equal_offline_simulation(tmp_path: Path) -> None:
+    cfg, run = _reference_run()
+    col = Collector(61)
+    try:
+        with processes(61, tmp_path) as procs:
+            procs.start("trajectory_generator", node_cmd("trajectory_generator", {}))
+            procs.start("pcsmc_controller", node_cmd("pcsmc_controller", {}))
+            stage = procs.start("stage_simulator", node_cmd("stage_simulator", STAGE_LOCKSTEP))
+            ok = col.spin_until(lambda: stage.poll() is not None, 60.0)
+            assert ok, procs.log("stage_simulator")
+            assert stage.returncode == 0, procs.log("stage_simulator")
+            col.spin_until(lambda: len(col.commands) >= len(run.t), 2.0)
+            log = procs.log("stage_simulator")
+        _check_equal(col, run, cfg.period_ns)
+        assert "run done (lockstep" in log
+    finally:
+        col.close()
+
+
+def test_composed_lockstep_equals_offline_simulation(tmp_path: Path) -> None:
+    cfg, run = _reference_run()
+    col = Collector(62)
+    try:
+        with processes(62, tmp_path) as procs:
+            p = procs.start("composed", node_cmd("composed", STAGE_LOCKSTEP))
+            assert col.spin_until(lambda: p.poll() is not None, 60.0), procs.log("composed")
+            assert p.returncode == 0, procs.log("composed")
+        _check_equal(col, run, cfg.period_ns)
+    finally:
+        col.close()
+
+
+@pytest.mark.parametrize(
+    ("module", "param", "value", "expect"),
+    [
+        ("pcsmc_controller", "lambda_end", "-5.0", "lambda_end = -5.0: expected a finite value in"),
+        ("trajectory_generator", "alpha", "1.5", "alpha = 1.5: expected a finite value in (0, 1]"),
+        ("stage_simulator", "fine_stroke_m", "0.0", "fine_stroke_m = 0.0: expected"),
+        ("stage_simulator", "mode", "fast", "mode = 'fast': expected one of 'lockstep'"),
+    ],
+)
+def test_bad_parameter_refused_at_startup(
+    tmp_path: Path, module: str, param: str, value: str, expect: str
+) -> None:
+    # a node-specific YAML entry wins over "-p" (a /** override): give the bad value per node
+    extra = tmp_path / "bad.yaml"
+    extra.write_text(f"{module}:\n  ros__parameters:\n    {param}: {value}\n")
+    with processes(63, tmp_path) as procs:
+        cmd = node_cmd(module, {})
+        cmd += ["--params-file", str(extra)]
+        p = procs.start(module, cmd)
+        rc = p.wait(timeout=30)
+        log = procs.log(module)
+    assert rc != 0, log
+    assert expect in log, log
