@@ -232,10 +232,10 @@ def test_move_reaches_target_at_rest(
         p, vel, _ = seg.sample(t)
         assert_allclose([p, vel], [y, v], rtol=1e-9, atol=1e-12 * max(abs(target - y0), 1e-3))
     # before the start: start state held; after the end: target at rest
-    p, v, acc = seg.sample([seg.t_start - 1.0, seg.t_final, seg.t_final + 5.0])
-    assert_allclose(p, [y0, target, target], rtol=0, atol=0)
-    assert_allclose(v, [v0, 0.0, 0.0], rtol=0, atol=0)
-    assert_allclose(acc, 0.0, atol=0)
+    pe, ve, ae = seg.sample([seg.t_start - 1.0, seg.t_final, seg.t_final + 5.0])
+    assert_allclose(pe, [y0, target, target], rtol=0, atol=0)
+    assert_allclose(ve, [v0, 0.0, 0.0], rtol=0, atol=0)
+    assert_allclose(ae, 0.0, atol=0)
 
 
 @pytest.mark.parametrize(("model", "y0", "v0", "target", "alpha"), CASES)
@@ -500,8 +500,8 @@ def test_replan_repeatedly_during_a_move() -> None:
     """A goal every few ms, alternating direction: continuity everywhere, ends at the last goal."""
     gen = make_gen(alpha=0.9)
     goals = [(0.004, -0.003), (0.011, 0.006), (0.017, 0.0005), (0.021, 0.0049)]
-    for t, g in goals:
-        assert gen.set_goal(g, t) is ReplanResult.ACCEPTED
+    for tg, g in goals:
+        assert gen.set_goal(g, tg) is ReplanResult.ACCEPTED
     t = np.linspace(0.0, gen.end_time + 0.01, 40001)
     p, v, _ = gen.sample_array(t)
     dt = t[1] - t[0]
