@@ -120,47 +120,35 @@ def simulate(cfg: SimConfig) -> RunData:
     ctrl = PCSMCController(cfg.nominal, cfg.controller, dt)
     labels = tuple(ctrl.INTERNAL_LABELS)
 
-    t = [0.0] * n
-    y1 = [0.0] * n
-    y2 = [0.0] * n
-    yr = [0.0] * n
-    vr = [0.0] * n
-    ar = [0.0] * n
-    u1 = [0.0] * n
-    u2 = [0.0] * n
-    psi1 = [0.0] * n
-    psi2 = [0.0] * n
-    internals: list[tuple[float, ...]] = [()] * n
+    # one flat record list per run (list.extend + one numpy conversion is the cheapest way to
+    # collect per-step Python floats): y1, y2, yr, vr, ar, u1, u2, psi1, psi2 per step
+    rec: list[float] = []
+    flat: list[float] = []
+    rec_add, flat_add = rec.extend, flat.extend
     measure, sample, step, plant_step = plant.measure, ref.sample, ctrl.step, plant.step
     for k in range(n):
-        tk = k * dt_ns * 1e-9
-        m = measure()
-        r = sample(tk)
-        out = step(m.y1, m.y2, m.v1, m.v2, r)
-        plant_step(out.u[0], out.u[1])
-        t[k] = tk
-        y1[k] = m.y1
-        y2[k] = m.y2
-        yr[k] = r.position
-        vr[k] = r.velocity
-        ar[k] = r.acceleration
-        u1[k], u2[k] = out.u
-        psi1[k], psi2[k] = plant.perturbation  # mean over [t_k, t_k+1), like u[k]
-        internals[k] = out.internals
+        m = measure()  # 1. stage state at t_k (joint_states stamped t_k)
+        r = sample(k * dt_ns * 1e-9)  # 2. reference at t_k
+        out = step(m.y1, m.y2, m.v1, m.v2, r)  # 3. controller -> u_k
+        u = out.u
+        plant_step(u[0], u[1])  # 4. u_k applied over [t_k, t_k+1)
+        p = plant.perturbation  # true psi, mean over [t_k, t_k+1), like u_k
+        rec_add((m.y1, m.y2, r.position, r.velocity, r.acceleration, u[0], u[1], p[0], p[1]))
+        flat_add(out.internals)
 
-    info = _run_info(cfg, ref)
+    arr = np.array(rec, dtype=np.float64).reshape(n, 9)
     return RunData(
-        t=np.asarray(t),
-        y1=np.asarray(y1),
-        y2=np.asarray(y2),
-        yr=np.asarray(yr),
-        vr=np.asarray(vr),
-        ar=np.asarray(ar),
-        u=np.column_stack((u1, u2)),
-        internals=np.asarray(internals, dtype=np.float64).reshape(n, len(labels)),
+        t=(np.arange(n, dtype=np.int64) * dt_ns * 1e-9).astype(np.float64),
+        y1=arr[:, 0].copy(),
+        y2=arr[:, 1].copy(),
+        yr=arr[:, 2].copy(),
+        vr=arr[:, 3].copy(),
+        ar=arr[:, 4].copy(),
+        u=arr[:, 5:7].copy(),
+        internals=np.array(flat, dtype=np.float64).reshape(n, len(labels)),
         internal_labels=labels,
-        psi=np.column_stack((psi1, psi2)),
-        info=info,
+        psi=arr[:, 7:9].copy(),
+        info=_run_info(cfg, ref),
     )
 
 
