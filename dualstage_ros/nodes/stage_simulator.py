@@ -48,6 +48,7 @@ from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackRet
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
+from std_srvs.srv import Trigger
 
 from .. import qos
 from ..conversions import (
@@ -58,7 +59,14 @@ from ..conversions import (
     make_joint_states,
 )
 from ..core.errors import ConfigurationError, DualStageError
-from ..core.safety import CommandCheck, SafetyConfig, Watchdog, check_command
+from ..core.safety import (
+    CommandCheck,
+    EStopLatch,
+    SafetyConfig,
+    Watchdog,
+    check_command,
+    clip_into_stop,
+)
 from ..core.simulate import period_ns
 from ..core.spec import ParamSpec, flat_specs
 from ..diagnostics import DiagnosticsPublisher, LoopStats, NodeHealth, health_status
@@ -231,6 +239,11 @@ class StageSimulator(LifecycleNode):
         self._timers: list[Any] = []
         self._diag: DiagnosticsPublisher | None = None
         self._reset_counters()
+        # emergency stop: std_srvs/Trigger services, available in every lifecycle state
+        self.estop = EStopLatch()
+        self.create_service(Trigger, "~/emergency_stop", self._on_emergency_stop)
+        self.create_service(Trigger, "~/reset", self._on_estop_reset)
+        self._stroke = fine_stroke_of(self.cfg.driver_params)
 
     # -- counters ---------------------------------------------------------------------------
     def _reset_counters(self) -> None:
@@ -243,6 +256,11 @@ class StageSimulator(LifecycleNode):
         self.ticks = 0
         self.latency = LatencyHistogram()
         self.stats = LoopStats()
+        self.saturated = 0  # samples with an applied |u| at the bound
+        self.sampled = 0
+        self.stroke_use = 0.0  # max |y2| / fine stroke seen
+        self.clipped = 0  # fine inputs into the end stop removed
+        self.estop_ignored = 0  # commands ignored while the e-stop is latched
         self._u = (0.0, 0.0)
         self._waiting = False
         self._started = False
@@ -381,6 +399,7 @@ class StageSimulator(LifecycleNode):
         self._pub_stamp = stamp
         self._sent_mono = time.monotonic_ns()
         self._waiting = True
+        self._account(sample)
 
     def _check_timeout(self) -> None:
         if not (self._waiting and self.active):
@@ -409,6 +428,11 @@ class StageSimulator(LifecycleNode):
         else:
             self._refuse(check.value)
             u1 = u2 = 0.0
+        if self.estop.active:
+            self.estop_ignored += 1
+            u1 = u2 = 0.0
+        elif u2 != 0.0 and self._stroke is not None:
+            u2 = self._clip_fine(u2)
         if self.lockstep:
             if not self._waiting or (stamp is not None and stamp != self._pub_stamp):
                 self.stale_commands += 1
@@ -468,7 +492,9 @@ class StageSimulator(LifecycleNode):
             self.stats.miss()
         expired = self._watchdog.expired(now) and self._pub_stamp >= 0
         if drv.simulated:
-            u1, u2 = (0.0, 0.0) if expired else self._u
+            u1, u2 = (0.0, 0.0) if expired or self.estop.active else self._u
+            if u2 != 0.0 and self._stroke is not None:
+                u2 = self._clip_fine(u2)
             drv.write(u1, u2)
             drv.advance(self.cfg.period_ns)
         elif expired:
@@ -480,6 +506,7 @@ class StageSimulator(LifecycleNode):
         self._sent_mono = time.monotonic_ns()
         self._pub_js.publish(self._js)
         self._pub_stamp = stamp
+        self._account(sample)
         if self._last_k >= 0 and self.ticks > self._last_k:
             self._finish()
 
@@ -514,15 +541,69 @@ class StageSimulator(LifecycleNode):
         rate = f", {self.steps / wall:.0f} steps/s" if self.lockstep and wall > 0 else ""
         self.get_logger().info(f"run done ({self.cfg.mode}{rate}): {text}")
 
+    # -- safety (issue 5) ----------------------------------------------------------------------
+    def _account(self, sample: Any) -> None:
+        """Saturation and fine-stroke statistics of a published sample."""
+        self.sampled += 1
+        a = sample.applied
+        if abs(a[0]) >= 1.0 or abs(a[1]) >= 1.0:
+            self.saturated += 1
+        if self._stroke is not None:
+            use = abs(sample.positions[1]) / self._stroke
+            if use > self.stroke_use:
+                self.stroke_use = use
+
+    def _clip_fine(self, u2: float) -> float:
+        """Remove a fine input that pushes further into the end stop (``clip_into_stop``)."""
+        assert self._stroke is not None
+        y2 = self._sample.positions[1]
+        out = clip_into_stop(u2, y2, self._stroke, self.cfg.safety.stop_margin_m)
+        if out != u2:
+            self.clipped += 1
+        return out
+
+    def _on_emergency_stop(self, request: Any, response: Any) -> Any:
+        """``~/emergency_stop``: zero the output now and latch until ``~/reset``."""
+        new = self.estop.trip("emergency_stop service")
+        self._u = (0.0, 0.0)
+        if self.driver is not None:
+            self.driver.stop()
+        if new:
+            self.get_logger().error("EMERGENCY STOP: output zeroed, latched until ~/reset")
+            response.message = "emergency stop latched: output zeroed"
+        else:
+            response.message = f"emergency stop already latched ({self.estop.reason})"
+        response.success = True
+        return response
+
+    def _on_estop_reset(self, request: Any, response: Any) -> Any:
+        """``~/reset``: release the emergency-stop latch (commands are applied again)."""
+        was = self.estop.reset()
+        if was:
+            self.get_logger().warning("emergency stop released by ~/reset")
+        response.success = True
+        response.message = "emergency stop released" if was else "emergency stop was not latched"
+        return response
+
     def _collect_diagnostics(self) -> list[Any]:
         now = time.monotonic_ns()
+        wd = self._watchdog
         health = NodeHealth(
             loop=self.stats.snapshot(now),
             expected_rate_hz=self.cfg.control_rate_hz,
-            watchdog_trips=self._watchdog.trips,
+            watchdog_trips=wd.trips,
+            watchdog_expired=self.active and not self.lockstep and wd.armed and wd.expired(now),
+            saturation_fraction=self.saturated / self.sampled if self.sampled else 0.0,
+            stroke_use=self.stroke_use if self._stroke is not None else None,
+            estop=self.estop.reason,
             refused=dict(self.refused),
             driver_status=self.driver.status() if self.driver is not None else {},
-            extra={"steps": self.steps, "republished": self.republished},
+            extra={
+                "steps": self.steps,
+                "republished": self.republished,
+                "clipped_into_stop": self.clipped,
+                "estop_ignored": self.estop_ignored,
+            },
         )
         return [health_status(self.get_fully_qualified_name(), health)]
 
@@ -535,6 +616,20 @@ class StageSimulator(LifecycleNode):
         else:
             self._last_k = -1
         self.get_logger().info(f"parameters {', '.join(names)} changed")
+
+
+def fine_stroke_of(driver_params: Mapping[str, Any]) -> float | None:
+    """The fine-stage stroke [m] from a driver parameter named ``fine_stroke_m`` (or
+    ``<prefix>.fine_stroke_m``); ``None`` when the driver has none (no end-stop clipping)."""
+    for name, value in driver_params.items():
+        if name == "fine_stroke_m" or name.endswith(".fine_stroke_m"):
+            try:
+                stroke = float(value)
+            except (TypeError, ValueError):
+                continue
+            if stroke > 0.0:
+                return stroke
+    return None
 
 
 def main(args: Sequence[str] | None = None) -> int:
