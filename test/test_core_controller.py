@@ -38,6 +38,7 @@ from dualstage_ros.core.perturbation import (
     StepDisturbanceConfig,
 )
 from dualstage_ros.core.plant import DualStagePlant, EncoderConfig, PlantConfig
+from dualstage_ros.core.trajectory import ReferenceGenerator, TrajectoryConfig
 
 NOMINAL = DualStageModel()
 B1, B2 = NOMINAL.coarse.b, NOMINAL.fine.b
@@ -397,7 +398,7 @@ def test_observer_does_not_wind_up_under_saturation() -> None:
     assert np.max(np.abs(unsat[sat])) > 2.0  # demand far beyond the limit
     psi_hat1 = run.internals[:, IDX["psi_hat1"]]
     k = np.nonzero(sat)[0]
-    k = k[k > 40]  # after the first-order Q filter has converged (tau = 3.2 ms = 6.4 periods)
+    k = k[k > 40]  # after the first-order Q filter has converged (tau = 1.6 ms = 3.2 periods)
     assert len(k) > 10
     assert np.max(np.abs(psi_hat1[k] + 0.2)) < 0.01
     e = run.y1 + run.y2 - 5e-3
@@ -430,6 +431,36 @@ def test_velocity_source_measured_requires_velocities() -> None:
     # estimated ignores a (wrong) measured velocity
     out = est.step(0.0, 0.0, 5.0, 5.0, REST)
     assert out.internals[IDX["v1_hat"]] == 0.0
+
+
+def _move(rate: float, ref_next: bool) -> tuple[float, float]:
+    """Paper's 5 mm time-optimal move (alpha 0.9), ideal plant: max |e| [m], saturated share."""
+    dt = 1.0 / rate
+    gen = ReferenceGenerator(NOMINAL.coarse, TrajectoryConfig())
+    ctrl, plant = make(ctrl_cfg(), plant_cfg(), rate)
+    err, sat = [], 0
+    n = int((gen.end_time + 0.05) * rate)
+    for k in range(n):
+        r = gen.sample(k * dt)
+        m = plant.measure()
+        nxt = gen.sample((k + 1) * dt) if ref_next else None
+        out = ctrl.step(m.y1, m.y2, m.v1, m.v2, r, ref_next=nxt)
+        plant.step(*out.u)
+        err.append(abs(m.y1 + m.y2 - r.position))
+        sat += out.status is ControlStatus.SATURATED
+    return max(err), sat / n
+
+
+def test_period_average_feedforward_removes_switch_error() -> None:
+    """The acceleration of the bang-bang reference switches inside a control period; the
+    sampled a_r(t_k) then feeds forward the wrong acceleration for one period, which the stiff
+    end-point loop corrects with saturated inputs. The period average (ref_next) removes it: at
+    1 kHz the max error of the ideal 5 mm move drops by > 10x and nothing saturates."""
+    e_sampled, sat_sampled = _move(1000.0, ref_next=False)
+    e_avg, sat_avg = _move(1000.0, ref_next=True)
+    assert sat_sampled > 0.05 and sat_avg == 0.0
+    assert e_avg < 0.1 * e_sampled
+    assert e_avg < 2e-6
 
 
 # ----------------------------------------------------------------------------- modes / reset
@@ -519,10 +550,12 @@ def test_batch_equals_scalar(cfg: ControllerConfig, velocity: bool) -> None:
         y = rng.normal(0, 1e-4, (2, nb))
         v = rng.normal(0, 1e-2, (2, nb))
         ref = Ref(*rng.normal(0, [1e-4, 1e-2, 1.0]))
-        out = batch.step(y[0], y[1], v[0] if velocity else None, v[1] if velocity else None, ref)
+        nxt = Ref(*rng.normal(0, [1e-4, 1e-2, 1.0])) if rng.random() < 0.5 else None
+        vb = (v[0], v[1]) if velocity else (None, None)
+        out = batch.step(y[0], y[1], *vb, ref, ref_next=nxt)
         for i, s in enumerate(scalars):
-            o = s.step(y[0, i], y[1, i], v[0, i] if velocity else None,
-                       v[1, i] if velocity else None, ref)  # fmt: skip
+            vi = (v[0, i], v[1, i]) if velocity else (None, None)
+            o = s.step(y[0, i], y[1, i], *vi, ref, ref_next=nxt)
             np.testing.assert_allclose(out.u[i], o.u, rtol=1e-12, atol=1e-15)
             np.testing.assert_allclose(out.internals[i], o.internals, rtol=1e-11, atol=1e-12)
             assert out.saturated[i] == (o.status is ControlStatus.SATURATED)
@@ -612,8 +645,11 @@ def test_stability_check_refuses_paper_gains_at_500_hz_and_accepts_1_khz() -> No
         warnings.simplefilter("error")
         ignored = PCSMCController(NOMINAL, dataclasses.replace(cfg, on_unstable="ignore"), 2e-3)
     assert ignored.stability is None
-    # halved end-point gains are stable at 500 Hz (the recommendation for 500 Hz nodes)
+    # halved end-point gains and Q(s) at 50 Hz are stable at 500 Hz (the recommendation for
+    # 500 Hz nodes); the halved gains with the default 100 Hz observer are not (b +- 30 %)
     half = dataclasses.replace(cfg, lambda_end=250.0, p_end=250.0)
+    assert not check_stability(NOMINAL, half, 1.0 / 500.0, on_unstable="ignore").stable
+    half = dataclasses.replace(half, observer=ObserverConfig(q_cutoff_hz=50.0))
     assert check_stability(NOMINAL, half, 1.0 / 500.0).stable
 
 

@@ -103,7 +103,7 @@ class ObserverConfig:
 
     enabled: bool = param(True, "compensate the estimated perturbation Psi_hat (eq 27)")
     q_cutoff_hz: float = param(
-        50.0,
+        100.0,
         "corner frequency of each first-order section of the observer low-pass Q(s)",
         unit="Hz",
         lo=0.0,
@@ -436,13 +436,18 @@ class PCSMCController:
         v2: float | None,
         ref: ReferenceLike,
         applied: tuple[float, float] | None = None,
+        ref_next: ReferenceLike | None = None,
     ) -> ControlOutput:
         """One control period: measurement at ``t_k`` + reference at ``t_k`` -> ``u_k``.
 
         ``y1, y2`` [m] (``y2`` relative to the carriage), ``v1, v2`` [m/s] or ``None`` (both or
         neither), ``ref`` the end-point reference. ``applied``: the input actually applied over
         the last period if it differs from the previous output (e.g. a lost command); the
-        observer uses it instead of the stored command.
+        observer uses it instead of the stored command. ``ref_next``: the reference at
+        ``t_k + dt``; when given, the feedforward acceleration is the period average
+        ``(v_r(t_k + dt) - v_r(t_k)) / dt`` instead of ``a_r(t_k)``: for the input held over the
+        period that is what the reference needs, and it removes the error a bang-bang switch
+        inside a period otherwise causes (docs/controller.md).
         """
         if not (-math.inf < y1 < math.inf) or not (-math.inf < y2 < math.inf):
             _finite("y1", y1)
@@ -453,6 +458,11 @@ class PCSMCController:
             _finite("ref.velocity", rv)
             _finite("ref.acceleration", ra)
             raise InputError(f"ref = {ref!r}: expected finite position, velocity, acceleration")
+        if ref_next is not None:
+            vn = ref_next.velocity
+            if not (-math.inf < vn < math.inf):
+                _finite("ref_next.velocity", vn)
+            ra = (vn - rv) / self.dt
         if not self._initialized:
             self.reset(y1, y2)
         if applied is not None:
@@ -617,6 +627,7 @@ class BatchPCSMCController:
         v1: object | None,
         v2: object | None,
         ref: ReferenceLike,
+        ref_next: ReferenceLike | None = None,
     ) -> BatchControlOutput:
         """One control period for the whole batch (see :meth:`PCSMCController.step`)."""
         y1a = self._arr("y1", y1)
@@ -624,6 +635,8 @@ class BatchPCSMCController:
         rp = self._ref_arr("ref.position", ref.position)
         rv = self._ref_arr("ref.velocity", ref.velocity)
         ra = self._ref_arr("ref.acceleration", ref.acceleration)
+        if ref_next is not None:
+            ra = (self._ref_arr("ref_next.velocity", ref_next.velocity) - rv) / self.dt
         if not self._initialized:
             self.reset(y1a, y2a)
         r = self._ref
@@ -841,7 +854,8 @@ def check_stability(
     if not stable:
         text = (
             f"controller gains are outside the discrete-time stability bound: {msg}; "
-            "raise control_rate_hz or lower lambda_end/p_end (see docs/controller.md), "
+            "raise control_rate_hz or lower lambda_end/p_end or observer.q_cutoff_hz "
+            "(see docs/controller.md), "
             "or set on_unstable to 'warn'/'ignore'"
         )
         if action == "error":
