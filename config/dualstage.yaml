@@ -4,13 +4,12 @@
 # b2 = 40.97 m/s^2 (fine), lambda1 = P1 = 100 rad/s, lambda = P = 500 rad/s, a 5 mm move.
 # Choices not in the paper (evidence in docs/simulation.md):
 #   control_rate_hz = 5000: lambda*dt = 0.1 rad/sample (the discrete bound is lambda*dt < 1);
-#     the 5 mm move tracks within ~2 um without input saturation (1 kHz: 20 um, 15 % saturated).
+#     the 5 mm move tracks within ~2 um without input saturation (1 kHz: ~20 um, 15 % saturated).
 #   observer.q_cutoff_hz = 300: Q(s) corner ~4x the end-point bandwidth (80 Hz), so the observer
-#     follows the 10-15 Hz disturbances (50 Hz: ~4 um residual error after the move, 300 Hz: ~1 um).
-#   null_motion.kp = 10000, kd = 63: restoring bandwidth sqrt(c kp) = 294 rad/s (c = b1 b2/(b1+b2)),
-#     damping 0.93: max |y2| on the move 8.1 um without null motion, 4.9 um with kp = 1000, 2.3 um
-#     here, with the end-point error unchanged (max 2.0 -> 1.7 um).
+#     follows the 10-15 Hz disturbances (100 Hz: max |e| 4.6 um, 300 Hz: 2.0 um); the closed loop
+#     stays stable down to 1 kHz with the b +-30 % check (spectral radius 0.94).
 #   alpha = 0.9: the reference leaves the feedback 10 % of the input (ERRATA.md).
+#   Everything else: the core defaults (perturbation set: docs/plant.md).
 # Every line: description; allowed range [unit]. Node-only parameters (mode, real_time_factor, ...)
 # are declared by the nodes; the `dualstage` key holds offline-only run options.
 
@@ -48,8 +47,8 @@ pcsmc_controller:
       q_order: 1  # number of cascaded first-order sections of Q(s); 0 = none; an integer in [0, 4]
     null_motion:
       enabled: true  # add the dynamically consistent null motion u_n (eq 29); true or false
-      kp: 10000.0  # null-motion stiffness on the fine position; a finite value in [0, 1e+09] [1/m]
-      kd: 63.0  # null-motion damping on the fine velocity; a finite value in [0, 1e+07] [s/m]
+      kp: 3500.0  # null-motion stiffness on the fine position; a finite value in [0, 1e+09] [1/m]
+      kd: 23.0  # null-motion damping on the fine velocity; a finite value in [0, 1e+07] [s/m]
       y2_ref_m: 0.0  # neutral position of the fine stage (relative to the carriage); a finite value in [-1, 1] [m]
 
 stage_simulator:
@@ -88,7 +87,7 @@ stage_simulator:
           viscous: 0.05  # viscous friction k_v beyond the nominal damping a (normalized input per m/s); a finite value in [0, 1000] [s/m]
         step:
           amplitude: -0.08  # step amplitude A_s (normalized input); a finite value in [-1, 1]
-          time_s: 0.06  # time the step starts t_s; a finite value >= 0 [s]
+          time_s: 0.03  # time the step starts t_s; a finite value >= 0 [s]
           duration_s: 0.0  # how long the step lasts T_s; 0 = for ever (a plain step); a finite value >= 0 [s]
         sine:
           amplitude: 0.05  # sine amplitude A_w (normalized input); a finite value in [-1, 1]

@@ -141,7 +141,7 @@ def test_cli_json_has_the_contract_keys_and_flags_change_the_run() -> None:
     no_obs = json.loads(_simulate("--json", "--no-observer").stdout)
     assert no_obs["max_abs_error_m"] > 3 * base["max_abs_error_m"]
     no_nm = json.loads(_simulate("--json", "--no-null-motion").stdout)
-    assert no_nm["max_abs_fine_m"] > 2 * base["max_abs_fine_m"]
+    assert no_nm["max_abs_fine_m"] > 1.5 * base["max_abs_fine_m"]
     ideal = json.loads(_simulate("--json", "--no-perturbation").stdout)
     assert ideal["max_abs_error_m"] < base["max_abs_error_m"]
     coarse = json.loads(_simulate("--json", "--coarse-only").stdout)

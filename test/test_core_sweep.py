@@ -19,7 +19,7 @@ def _cfg() -> SimConfig:
     base = SimConfig()
     ctrl = replace_flat(
         base.controller,
-        {"observer.q_cutoff_hz": 300.0, "null_motion.kp": 1e4, "null_motion.kd": 63.0},
+        {"observer.q_cutoff_hz": 300.0},
     )
     return dataclasses.replace(base, control_rate_hz=5000.0, controller=ctrl, tail_s=0.05)
 
