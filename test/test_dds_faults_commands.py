@@ -3,6 +3,8 @@
 The real ``stage_simulator`` process (realtime mode, ideal plant) is driven by an in-test probe
 that answers every ``joint_states`` like a controller would, with good and bad commands. The
 stage reports the input it applied in ``joint_states.effort``: that is what reached the driver.
+Good commands use ``u2 = 0``: any constant fine input drives the ideal fine stage into its end stop
+within tens of milliseconds, where the host clips it (see test_dds_faults_loop.py).
 """
 
 from __future__ import annotations
@@ -59,9 +61,9 @@ def test_bad_commands_are_refused_and_zero_input_is_held(
     stage: tuple[Supervisor, Probe],
 ) -> None:
     sup, probe = stage
-    good = _phase(probe, [0.2, -0.1])
+    good = _phase(probe, [0.2, 0.0])
     assert len(good) > 0.2 * RATE, "the stage did not publish at its rate"
-    assert all(e == (0.2, -0.1) for e in good[-10:]), good[-10:]
+    assert all(e == (0.2, 0.0) for e in good[-10:]), good[-10:]
 
     bad_inputs = {
         "not finite": [[math.nan, 0.0], [0.0, math.inf], [-math.inf, math.nan]],
@@ -74,8 +76,8 @@ def test_bad_commands_are_refused_and_zero_input_is_held(
             assert applied, f"no joint_states while commanding {data}"
             assert all(e == (0.0, 0.0) for e in applied), (reason, data, applied[:5])
         # back to good commands in between: the stage follows again at once
-        again = _phase(probe, [0.2, -0.1], 0.25)
-        assert again and again[-1] == (0.2, -0.1)
+        again = _phase(probe, [0.2, 0.0], 0.25)
+        assert again and again[-1] == (0.2, 0.0)
 
     # the driver never saw a bad value: every applied effort is finite and within [-1, 1]
     assert all(
@@ -90,4 +92,34 @@ def test_bad_commands_are_refused_and_zero_input_is_held(
     for reason, cases in bad_inputs.items():
         # every state of each bad phase was answered with a bad command: one refusal each
         assert int(diag[f"refused.{reason}"]) >= len(cases) * 0.1 * RATE, diag
+    assert sup["stage_simulator"].alive()
+
+
+def test_emergency_stop_zeroes_at_once_and_latches_until_reset(
+    stage: tuple[Supervisor, Probe],
+) -> None:
+    sup, probe = stage
+    moving = _phase(probe, [0.3, 0.0])
+    assert moving and moving[-1] == (0.3, 0.0)
+    res = probe.call_trigger(f"{STAGE}/emergency_stop")
+    assert res.success and "latched" in res.message  # type: ignore[attr-defined]
+    n_stop = len(probe.efforts)
+    # the very next periods already apply zero, and good commands keep being ignored
+    latched = _phase(probe, [0.3, 0.0], 0.5)
+    after = probe.efforts[n_stop + 2 :]
+    assert after and all(e == (0.0, 0.0) for e in after), after[:5]
+    assert latched and all(e == (0.0, 0.0) for e in latched)
+    again = probe.call_trigger(f"{STAGE}/emergency_stop")
+    assert again.success and "already latched" in again.message  # type: ignore[attr-defined]
+    probe.spin_until(
+        lambda: probe.diag_values(STAGE).get("estop", "") != "", 5.0, "e-stop on /diagnostics"
+    )
+    st = probe.diagnostics[STAGE][-1]
+    assert st.level == b"\x02" and "emergency stop" in st.message  # type: ignore[attr-defined]
+    # still latched after a while: it never clears by itself
+    assert all(e == (0.0, 0.0) for e in _phase(probe, [0.3, 0.0], 0.3))
+    res = probe.call_trigger(f"{STAGE}/reset")
+    assert res.success and "released" in res.message  # type: ignore[attr-defined]
+    resumed = _phase(probe, [0.3, 0.0], 0.3)
+    assert resumed and resumed[-1] == (0.3, 0.0)
     assert sup["stage_simulator"].alive()
