@@ -297,6 +297,34 @@ def test_initial_error_decays_as_eq28_double_pole(velocity: bool) -> None:
     assert np.max(np.abs(run.y1 + run.y2)) < 1e-9  # end point held while the coarse moves
 
 
+def _sampled_poles(e: np.ndarray) -> np.ndarray:
+    """Roots of the 2nd-order recurrence e_{k+2} = c1 e_{k+1} + c0 e_k fitted to the samples."""
+    a = np.column_stack([e[1:-1], e[:-2]])
+    (c1, c0), *_ = np.linalg.lstsq(a, e[2:], rcond=None)
+    return np.sort(np.roots([1.0, -c1, -c0]).real)
+
+
+@pytest.mark.parametrize("design", ["continuous", "discrete"])
+def test_discrete_gain_design_keeps_eq28_at_low_rate(design: str) -> None:
+    """At 1 kHz (lambda dt = 0.5) the printed gains split the double pole of eq 28: the
+    identified sampled poles are 0.180 and 0.695 (decay 1716 and 364 rad/s) instead of
+    2 x exp(-0.5) = 0.607. The discrete design places both at exp(-lambda dt): the sampled
+    decay is eq 28's again (fitted lambda within 10 %, poles within 1 %)."""
+    rate = 1000.0
+    cfg = dataclasses.replace(ctrl_cfg(null_motion=False), gain_design=design)
+    ctrl, plant = make(cfg, plant_cfg(), rate, y1=0.0, y2=1e-6)
+    run = closed_loop(ctrl, plant, 30)
+    e = run.y1 + run.y2
+    lam = _fit_double_pole(run.t, e)
+    poles = _sampled_poles(e[:12])
+    if design == "discrete":
+        assert lam == pytest.approx(500.0, rel=0.10)
+        np.testing.assert_allclose(poles, [math.exp(-0.5)] * 2, rtol=0.01)
+    else:
+        assert abs(lam / 500.0 - 1.0) > 0.10
+        np.testing.assert_allclose(poles, [0.1798, 0.6952], rtol=0.01)
+
+
 # ----------------------------------------------------------------------------- bandwidth
 
 
@@ -528,11 +556,13 @@ def test_first_step_resets_and_applied_overrides_stored_command() -> None:
         ctrl_cfg(observer=False),
         ctrl_cfg(null_motion=False),
         ctrl_cfg(mode="coarse_only"),
+        dataclasses.replace(ctrl_cfg(mode="coarse_only"), gain_design="discrete"),
+        dataclasses.replace(ctrl_cfg(), gain_design="discrete"),
         dataclasses.replace(ctrl_cfg(), observer=ObserverConfig(q_order=3, q_cutoff_hz=80.0)),
         # raw estimate (no Q filter): unstable for unequal gain errors, fine for this test
         dataclasses.replace(ctrl_cfg(), observer=ObserverConfig(q_order=0), on_unstable="ignore"),
     ],
-    ids=["default", "no-observer", "no-null", "coarse-only", "q3", "q0"],
+    ids=["default", "no-observer", "no-null", "coarse-only", "coarse-disc", "disc", "q3", "q0"],
 )
 @pytest.mark.parametrize("velocity", [True, False], ids=["measured-v", "position-only"])
 def test_batch_equals_scalar(cfg: ControllerConfig, velocity: bool) -> None:
@@ -603,6 +633,7 @@ def test_bad_measurements_raise_naming_the_quantity() -> None:
         ({"mode": "fine_only"}, "mode"),
         ({"velocity_source": "guess"}, "velocity_source"),
         ({"on_unstable": "pray"}, "on_unstable"),
+        ({"gain_design": "magic"}, "gain_design"),
         ({"stability_gain_tolerance": 2.0}, "stability_gain_tolerance"),
     ],
 )

@@ -173,6 +173,12 @@ class ControllerConfig:
         "velocity used by the controller: measured if present, measured (required) or estimated",
         choices=("auto", "measured", "estimated"),
     )
+    gain_design: str = param(
+        "continuous",
+        "continuous: the gains of eq 26 as printed (K = lambda P, lambda + P); discrete: "
+        "equivalent gains that put the sampled closed-loop poles at exp(-lambda dt), exp(-P dt)",
+        choices=("continuous", "discrete"),
+    )
     on_unstable: str = param(
         "error",
         "gains outside the discrete-time stability bound: refuse, warn loudly, or accept",
@@ -292,6 +298,23 @@ class _StageCoef:
         return _StageCoef(stage.a, stage.b, phi, g, h, g * g - phi * h)
 
 
+def _pd_gains(lam: float, p: float, dt: float, discrete: bool) -> tuple[float, float]:
+    """Stiffness and damping ``(K_p [1/s^2], K_d [1/s])`` of ``w = a_r - K_d e' - K_p e``.
+
+    Continuous (eq 26): ``-Lambda e' - P s`` gives ``K_p = lambda P``, ``K_d = lambda + P``.
+    Discrete: for the ZOH double integrator ``e+ = e + dt e' + dt^2/2 w``, ``e'+ = e' + dt w``
+    the characteristic polynomial of the sampled loop is
+    ``z^2 + (K_p dt^2/2 + K_d dt - 2) z + (1 - K_d dt + K_p dt^2/2)``; equating it with
+    ``(z - p1)(z - p2)``, ``p1 = exp(-lambda dt)``, ``p2 = exp(-P dt)`` gives
+    ``K_p = (1 - p1)(1 - p2)/dt^2`` and ``K_d = (3 - p1 - p2 - p1 p2)/(2 dt)`` (-> the
+    continuous values as ``dt -> 0``): eq 28 then holds at the samples for any rate.
+    """
+    if not discrete:
+        return lam * p, lam + p
+    p1, p2 = math.exp(-lam * dt), math.exp(-p * dt)
+    return (1.0 - p1) * (1.0 - p2) / (dt * dt), (3.0 - p1 - p2 - p1 * p2) / (2.0 * dt)
+
+
 def _check_dt(dt: object) -> float:
     if (
         not isinstance(dt, (int, float))
@@ -360,6 +383,9 @@ class PCSMCController:
         b1, b2 = nominal.coarse.b, nominal.fine.b
         self._n1, self._n2 = -b2 / (b1 + b2), b1 / (b1 + b2)
         self._vsrc = config.velocity_source
+        disc = config.gain_design == "discrete"
+        self._k1 = _pd_gains(config.lambda_coarse, config.p_coarse, self.dt, disc)
+        self._k2 = _pd_gains(config.lambda_end, config.p_end, self.dt, disc)
         self._initialized = False
         self.reset(0.0, 0.0)
         self._initialized = False
@@ -520,13 +546,14 @@ class PCSMCController:
         de = v1 + v2 - rv
         s1 = de1 + cfg.lambda_coarse * e1
         s2 = de + cfg.lambda_end * e
-        w1 = a1 * v1 + ra - cfg.lambda_coarse * de1 - cfg.p_coarse * s1
+        kp1, kd1 = self._k1
+        kp2, kd2 = self._k2
+        w1 = a1 * v1 + ra - kd1 * de1 - kp1 * e1
         us1 = w1 / b1
         if self._coarse_only:
-            lam, pg = cfg.lambda_end, cfg.p_end
-            us2 = (a2 * v2 - (lam + pg) * v2 - lam * pg * (y2 - y2ref)) / b2
+            us2 = (a2 * v2 - kd2 * v2 - kp2 * (y2 - y2ref)) / b2
         else:
-            w2 = a1 * v1 + a2 * v2 + ra - cfg.lambda_end * de - cfg.p_end * s2
+            w2 = a1 * v1 + a2 * v2 + ra - kd2 * de - kp2 * e
             us2 = (w2 - w1) / b2
         if self._nm_on:
             gam = self._kp * (y2ref - y2) - self._kd * v2
@@ -684,13 +711,14 @@ class BatchPCSMCController:
         de = v1a + v2a - rv
         s1 = de1 + cfg.lambda_coarse * e1
         s2 = de + cfg.lambda_end * e
-        w1 = a1 * v1a + ra - cfg.lambda_coarse * de1 - cfg.p_coarse * s1
+        kp1, kd1 = r._k1
+        kp2, kd2 = r._k2
+        w1 = a1 * v1a + ra - kd1 * de1 - kp1 * e1
         us1 = w1 / b1
         if r._coarse_only:
-            lam, pg = cfg.lambda_end, cfg.p_end
-            us2 = (a2 * v2a - (lam + pg) * v2a - lam * pg * (y2a - y2ref)) / b2
+            us2 = (a2 * v2a - kd2 * v2a - kp2 * (y2a - y2ref)) / b2
         else:
-            w2 = a1 * v1a + a2 * v2a + ra - cfg.lambda_end * de - cfg.p_end * s2
+            w2 = a1 * v1a + a2 * v2a + ra - kd2 * de - kp2 * e
             us2 = (w2 - w1) / b2
         if r._nm_on:
             gam = r._kp * (y2ref - y2a) - r._kd * v2a
