@@ -254,7 +254,11 @@ def from_flat(cls: type[T], values: Mapping[str, Any], prefix: str = "", strict:
             raise ConfigurationError(
                 f"unknown parameter(s) {', '.join(unknown)}; expected one of: {', '.join(specs)}"
             )
-    return _build(cls, values, prefix)
+    # start from the defaults of cls() so that nested configs built by a default_factory (e.g.
+    # PlantConfig.fine, the perturbation set) keep their values when the names are missing
+    merged: dict[str, Any] = {k: spec.default for k, spec in specs.items()}
+    merged.update(values)
+    return _build(cls, merged, prefix)
 
 
 def _build(cls: type[T], values: Mapping[str, Any], prefix: str) -> T:
