@@ -17,7 +17,9 @@ Nested mappings are flattened with ``.`` exactly as rcl does (``observer: {enabl
 the parameter ``observer.enabled``). A node key may carry a namespace (``/axis_x/pcsmc_controller``
 matches ``pcsmc_controller``). A key under a node that is neither a core parameter of that node nor
 one of its :data:`NODE_ONLY_PARAMETERS` raises :class:`ConfigurationError` naming the key; node-only
-parameters are ignored by the offline simulator.
+parameters are ignored by the offline simulator. Under ``stage_simulator`` with a ``driver`` other
+than ``sim`` the driver's own parameters are accepted unchecked; ``bag_recorder`` and
+``bag_player`` sections are accepted unchecked.
 """
 
 from __future__ import annotations
@@ -56,28 +58,52 @@ NODE_FIELDS: dict[str, str] = {
     "stage_simulator": "plant",
 }
 
-#: Parameters a node declares itself (not in the core dataclasses); the node engineers extend
-#: these lists. The offline simulator ignores them; any other unknown key is an error.
+#: Parameters a node declares itself (not in the core dataclasses), as the nodes declare them
+#: (nodes/*.py: ``common_specs``, ``host_specs``, ``_specs``; the stage also declares the
+#: ``core.safety.SafetyConfig`` names, added below). The node engineers extend these lists. The
+#: offline simulator ignores them; any other unknown key under a node is an error.
 NODE_ONLY_PARAMETERS: dict[str, tuple[str, ...]] = {
-    "/**": ("use_sim_time", "mode", "qos_depth"),
-    "trajectory_generator": ("use_sim_time", "mode", "publish_rate_hz"),
-    "pcsmc_controller": ("use_sim_time", "mode", "deadline_fraction", "diagnostics_period_s"),
+    "trajectory_generator": ("use_sim_time", "mode", "rt_priority", "start_from_measured"),
+    "pcsmc_controller": ("use_sim_time", "loop_mode", "rt_priority"),
     "stage_simulator": (
         "use_sim_time",
         "mode",
+        "rt_priority",
+        "driver",
+        "lockstep_timeout_s",
         "real_time_factor",
         "duration_s",
-        "lockstep_timeout_s",
         "exit_when_done",
-        "driver",
-        "watchdog_periods",
-        "publish_velocity",
-        "start_timeout_s",
-        "realtime_priority",
-        "diagnostics_period_s",
+        "autostart",
+        "wait_for_recorder",
+        "wait_for_peers",
     ),
     OFFLINE_KEY: (),
 }
+#: node keys accepted in the file whose parameters the offline simulator does not check at all
+UNCHECKED_NODES: tuple[str, ...] = ("bag_recorder", "bag_player")
+
+
+def _stage_only() -> set[str]:
+    names = set(NODE_ONLY_PARAMETERS["stage_simulator"])
+    try:
+        from .core.safety import SafetyConfig
+
+        names |= set(flat_specs(SafetyConfig))
+    except ImportError:  # pragma: no cover - safety is part of the core
+        pass
+    return names
+
+
+def _node_only(node: str) -> set[str]:
+    if node == "stage_simulator":
+        return _stage_only()
+    if node == "/**":  # a shared key may carry any node's own parameter
+        out: set[str] = set()
+        for name in NODE_ONLY_PARAMETERS:
+            out |= _node_only(name) if name != "/**" else set()
+        return out
+    return set(NODE_ONLY_PARAMETERS.get(node, ()))
 
 
 def _node_classes() -> dict[str, type]:
@@ -138,10 +164,10 @@ def load_yaml_sections(path: str | Path) -> dict[str, dict[str, Any]]:
     sections: dict[str, dict[str, Any]] = {}
     for key, body in tree.items():
         name = _node_name(str(key))
-        if name not in NODE_ONLY_PARAMETERS:
+        known = ("/**", *NODE_ONLY_PARAMETERS, *UNCHECKED_NODES)
+        if name not in known:
             raise ConfigurationError(
-                f"config file {p}: unknown node key {key!r}; expected one of "
-                + ", ".join(NODE_ONLY_PARAMETERS)
+                f"config file {p}: unknown node key {key!r}; expected one of " + ", ".join(known)
             )
         if body is None:
             body = {}
@@ -178,7 +204,7 @@ def sim_config_from_dict(sections: Mapping[str, Mapping[str, Any]], source: str 
     kwargs: dict[str, Any] = {}
     # shared
     shared = dict(sections.get("/**", {}))
-    allowed_shared = set(SHARED_PARAMETERS) | set(NODE_ONLY_PARAMETERS["/**"])
+    allowed_shared = set(SHARED_PARAMETERS) | _node_only("/**")
     _check_unknown(source, "/**", shared, allowed_shared)
     if "control_rate_hz" in shared:
         kwargs["control_rate_hz"] = _num(shared["control_rate_hz"])
@@ -188,7 +214,10 @@ def sim_config_from_dict(sections: Mapping[str, Mapping[str, Any]], source: str 
     for node, fld in NODE_FIELDS.items():
         values = dict(sections.get(node, {}))
         cls = classes[node]
-        allowed = set(flat_specs(cls)) | set(NODE_ONLY_PARAMETERS[node])
+        allowed = set(flat_specs(cls)) | _node_only(node)
+        if node == "stage_simulator" and values.get("driver", "sim") != "sim":
+            # a hardware driver declares its own parameters; only the plant's are used offline
+            allowed |= set(values)
         _check_unknown(source, node, values, allowed)
         core_values = {k: v for k, v in values.items() if k in flat_specs(cls)}
         kwargs[fld] = _build(source, node, cls, core_values, "")

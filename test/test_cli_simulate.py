@@ -119,13 +119,21 @@ def test_node_only_parameters_are_accepted_and_ignored(tmp_path: Path) -> None:
     text = (
         "/**:\n  ros__parameters:\n    use_sim_time: true\n    control_rate_hz: 2000\n"
         "stage_simulator:\n  ros__parameters:\n    real_time_factor: 0.0\n    mode: lockstep\n"
-        "    duration_s: 1.0\n"
+        "    duration_s: 1.0\n    watchdog_periods: 5\n"
         "/axis_x/pcsmc_controller:\n  ros__parameters:\n    lambda_end: 400.0\n"
+        "    loop_mode: realtime\n"
+        "bag_recorder:\n  ros__parameters:\n    output: /tmp/x\n"
     )
     cfg = load_sim_config(_write(tmp_path, text))
     assert cfg.control_rate_hz == 2000.0 and isinstance(cfg.control_rate_hz, float)
     assert cfg.controller.lambda_end == 400.0  # namespaced node key
     assert cfg.duration_s == 0.0  # the node's duration_s is not the offline option
+    # a hardware driver's own parameters are not the simulator's business ...
+    hw = "stage_simulator:\n  ros__parameters:\n    driver: acme:Stage\n    acme_port: 3\n"
+    assert load_sim_config(_write(tmp_path, hw)).plant == SimConfig().plant
+    # ... but with the simulated driver an unknown key is a typo
+    with pytest.raises(ConfigurationError, match="acme_port"):
+        load_sim_config(_write(tmp_path, hw.replace("acme:Stage", "sim")))
 
 
 # ----------------------------------------------------------------------------- CLI
