@@ -12,7 +12,10 @@ set on, velocities measured), best of ``--repeat`` timings each:
 3. reference sample cost: ``ReferenceGenerator.sample`` across the move [us/sample];
 4. offline simulation speed: ``simulate`` of a 2 s run (10 001 steps; construction, i.e. the
    stability check, included) [steps/s], target >= 50 000;
-5. batch sweep throughput: ``run_sweep`` over B plants [plant-steps/s] for several B.
+5. batch sweep throughput: ``run_sweep`` over B plants [plant-steps/s] for several B (the
+   batch loop's wall time, as ``run_sweep`` reports it).
+
+Figures are timed by process CPU time unless ``--clock wall`` (the machine is shared).
 """
 
 from __future__ import annotations
@@ -37,6 +40,10 @@ from dualstage_ros.core.simulate import simulate
 from dualstage_ros.core.spec import replace_flat
 from dualstage_ros.core.sweep import SweepConfig, run_sweep
 from dualstage_ros.core.trajectory import ReferenceGenerator, RefSample
+
+#: timer of the figures: process CPU time by default (the code's own cost: insensitive to other
+#: processes sharing the CPUs); ``--clock wall`` for elapsed time
+CLOCK: Callable[[], float] = time.process_time
 
 CONTROLLER_TARGET_US = 20.0
 SIM_TARGET_STEPS = 50_000.0
@@ -64,7 +71,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     ap.add_argument("--repeat", type=int, default=5, help="timings per figure (best is kept)")
     ap.add_argument("--batch", type=int, nargs="*", default=[16, 64, 256, 1024])
+    ap.add_argument(
+        "--clock",
+        choices=("cpu", "wall"),
+        default="cpu",
+        help="time the figures by process CPU time (default) or wall time",
+    )
     args = ap.parse_args(argv)
+    global CLOCK
+    CLOCK = time.process_time if args.clock == "cpu" else time.perf_counter
     cfg = load_sim_config()
     run = simulate(cfg)
     n = len(run)
@@ -76,7 +91,11 @@ def main(argv: list[str] | None = None) -> int:
     y2 = [float(x) for x in run.y2]
     v1 = [float(x) for x in run.internal("v1_hat")]  # type: ignore[union-attr]
     v2 = [float(x) for x in run.internal("v2_hat")]  # type: ignore[union-attr]
-    fig: dict[str, Any] = {"machine": machine(), "control_rate_hz": cfg.control_rate_hz}
+    fig: dict[str, Any] = {
+        "machine": machine(),
+        "control_rate_hz": cfg.control_rate_hz,
+        "clock": args.clock,
+    }
 
     def ctrl_time(position_only: bool) -> float:
         c = cfg.controller
@@ -84,14 +103,14 @@ def main(argv: list[str] | None = None) -> int:
             c = replace_flat(c, {"velocity_source": "estimated"})
         ctrl = PCSMCController(cfg.nominal, c, cfg.dt)
         step = ctrl.step
-        t0 = time.perf_counter()
+        t0 = CLOCK()
         if position_only:
             for k in range(n):
                 step(y1[k], y2[k], None, None, refs[k])
         else:
             for k in range(n):
                 step(y1[k], y2[k], v1[k], v2[k], refs[k])
-        return time.perf_counter() - t0
+        return CLOCK() - t0
 
     fig["controller_step_us"] = best(lambda: ctrl_time(False), args.repeat) / n * 1e6
     fig["controller_step_position_only_us"] = best(lambda: ctrl_time(True), args.repeat) / n * 1e6
@@ -101,10 +120,10 @@ def main(argv: list[str] | None = None) -> int:
     def plant_time() -> float:
         plant = DualStagePlant(cfg.plant, cfg.dt)
         step = plant.step
-        t0 = time.perf_counter()
+        t0 = CLOCK()
         for k in range(n):
             step(u1[k], u2[k])
-        return time.perf_counter() - t0
+        return CLOCK() - t0
 
     fig["plant_step_us"] = best(plant_time, args.repeat) / n * 1e6
     fig["plant_substeps"] = cfg.plant.substeps
@@ -113,18 +132,18 @@ def main(argv: list[str] | None = None) -> int:
     def ref_time() -> float:
         ref = ReferenceGenerator(cfg.nominal.coarse, cfg.trajectory)
         sample = ref.sample
-        t0 = time.perf_counter()
+        t0 = CLOCK()
         for t in times:
             sample(t)
-        return time.perf_counter() - t0
+        return CLOCK() - t0
 
     fig["reference_sample_us"] = best(ref_time, args.repeat) / n * 1e6
     long = dataclasses.replace(cfg, duration_s=2.0)
 
     def sim_time() -> float:
-        t0 = time.perf_counter()
+        t0 = CLOCK()
         simulate(long)
-        return time.perf_counter() - t0
+        return CLOCK() - t0
 
     steps = round(2.0 * cfg.control_rate_hz) + 1
     fig["simulate_steps"] = steps
@@ -139,7 +158,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         print(json.dumps(fig))
         return 0
-    print(f"bench_core on {fig['machine']}")
+    print(f"bench_core on {fig['machine']} ({args.clock} time; sweep loop: wall time)")
     print(
         f"  controller step (measured velocity)   {fig['controller_step_us']:8.2f} us   "
         f"target <= {CONTROLLER_TARGET_US:g} us  (x{fig['ratio_controller_to_target']:.2f} "

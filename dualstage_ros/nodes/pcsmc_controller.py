@@ -29,6 +29,7 @@ at start-up and on every change (``on_unstable``: ``error`` refuses, ``warn`` lo
 from __future__ import annotations
 
 import sys
+import time
 import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -56,11 +57,13 @@ from ..core.controller import (
 )
 from ..core.errors import DualStageError
 from ..core.model import DualStageModel
+from ..core.safety import MeasurementCheck, SampleCounter, Watchdog, check_measurement
 from ..core.simulate import period_ns
 from ..core.spec import from_flat
 from ..core.trajectory import RefSample
+from ..diagnostics import DiagnosticsPublisher, LoopStats, NodeHealth, health_status
 from ..params import ParameterGuard, node_spec, prefixed_specs
-from ._common import MODES, common_specs, run_nodes, set_rt_priority
+from ._common import MODES, common_specs, run_nodes, set_rt_priority, steady_clock
 
 __all__ = ["ControllerNodeConfig", "PCSMCControllerNode", "main"]
 
@@ -77,6 +80,7 @@ class ControllerNodeConfig:
     rt_priority: int
     stability: StabilityReport
     warning: str
+    watchdog_periods: int = 3
 
 
 def _specs() -> dict[str, Any]:
@@ -89,6 +93,13 @@ def _specs() -> dict[str, Any]:
         choices=MODES,
     )
     specs.update(prefixed_specs(ControllerConfig))
+    specs["watchdog_periods"] = node_spec(
+        "watchdog_periods",
+        3,
+        "realtime: control periods without a valid joint_states before the command is zeroed",
+        lo=1,
+        hi=1000,
+    )
     return specs
 
 
@@ -104,8 +115,25 @@ def _build(v: Mapping[str, Any]) -> ControllerNodeConfig:
         report = check_stability(nominal, ctrl, pns * 1e-9)  # raises StabilityError on "error"
     text = "; ".join(str(w.message) for w in caught)
     return ControllerNodeConfig(
-        rate, pns, nominal, ctrl, str(v["loop_mode"]), int(v["rt_priority"]), report, text
+        rate,
+        pns,
+        nominal,
+        ctrl,
+        str(v["loop_mode"]),
+        int(v["rt_priority"]),
+        report,
+        text,
+        watchdog_periods=int(v["watchdog_periods"]),
     )
+
+
+def _refusal_reason(msg: JointState) -> str:
+    """A bounded key for a malformed ``joint_states`` (``core.safety.check_measurement``)."""
+    try:
+        check = check_measurement(list(msg.name), msg.position, msg.velocity, 0, None)
+    except (TypeError, ValueError):
+        return "invalid joint_states"
+    return check.value if check is not MeasurementCheck.OK else "invalid joint_states"
 
 
 class PCSMCControllerNode(Node):
@@ -147,6 +175,16 @@ class PCSMCControllerNode(Node):
         )
         self.create_subscription(JointState, "joint_states", self._on_state, qos.JOINT_STATES)
         self.create_subscription(JointState, "reference", self._on_reference, qos.REFERENCE)
+        # safety (issue 5): measurement watchdog (realtime), sample accounting, /diagnostics
+        self._wd = Watchdog(cfg.watchdog_periods, cfg.period_ns)
+        self._samples = SampleCounter(cfg.period_ns)
+        self._stats = LoopStats()
+        self._saturated = 0
+        self._held_zero = False  # the watchdog zeroed the command; next valid state resets
+        self._refused_reported = 0
+        if not self.lockstep:
+            self.create_timer(cfg.period_ns * 1e-9, self._check_watchdog, clock=steady_clock())
+        self._diag = DiagnosticsPublisher(self, self._collect_diagnostics)
 
     # -- helpers ------------------------------------------------------------------------------
     def _report_stability(self, cfg: ControllerNodeConfig) -> None:
@@ -175,6 +213,11 @@ class PCSMCControllerNode(Node):
     def _step(self, sample: Any, ref: RefSample, applied: tuple[float, float] | None) -> None:
         y1, y2 = sample.positions
         vel = sample.velocities
+        t_in = time.monotonic_ns()
+        if self._held_zero:  # measurements resumed after the watchdog: bumpless restart
+            self._held_zero = False
+            self._started = False
+            applied = None
         if not self._started:
             self.ctrl.reset(y1, y2)
             self._started = True
@@ -190,6 +233,12 @@ class PCSMCControllerNode(Node):
         self.steps += 1
         u = out.u
         self._publish(u[0], u[1], sample.stamp_ns, out.internals)
+        t_out = time.monotonic_ns()
+        self._wd.feed(t_out)
+        self._stats.tick(t_out)
+        self._stats.latency(t_out - t_in)
+        if abs(u[0]) >= 1.0 or abs(u[1]) >= 1.0:
+            self._saturated += 1
 
     # -- callbacks ----------------------------------------------------------------------------
     def _on_state(self, msg: JointState) -> None:
@@ -204,9 +253,11 @@ class PCSMCControllerNode(Node):
             return
         try:
             sample = joint_states_to_sample(msg)
-        except DualStageError as exc:
-            self._refuse(str(exc).split(":")[0], stamp)
+        except DualStageError:
+            self._refuse(_refusal_reason(msg), stamp)
             return
+        if not self.lockstep:
+            self._samples.update(stamp)
         if self.lockstep:
             ref = self._refs.pop(stamp, None)
             if ref is None:
@@ -254,8 +305,46 @@ class PCSMCControllerNode(Node):
         if len(self._refs) > 1000:  # bounded: drop the oldest
             del self._refs[min(self._refs)]
 
+    # -- safety (issue 5) ----------------------------------------------------------------------
+    def _check_watchdog(self) -> None:
+        """Realtime: zero the command once no valid state came for ``watchdog_periods``."""
+        if self._held_zero or not self._wd.armed:
+            return
+        if self._wd.expired(time.monotonic_ns()):
+            self._held_zero = True
+            fill_command(self._cmd, 0.0, 0.0, max(self._answered, 0))  # cached answer: zero
+            self._pub_cmd.publish(self._cmd)
+            self._last_u = (0.0, 0.0)
+            self.get_logger().warning(
+                f"no valid joint_states for {self.cfg.watchdog_periods} periods: command zeroed"
+                f" (trip {self._wd.trips}); the next valid state restarts the controller there"
+            )
+
+    def _collect_diagnostics(self) -> list[Any]:
+        total_refused = sum(self.refused.values())
+        health = NodeHealth(
+            loop=self._stats.snapshot(time.monotonic_ns()),
+            expected_rate_hz=self.cfg.control_rate_hz,
+            watchdog_trips=self._wd.trips,
+            watchdog_expired=self._held_zero,
+            saturation_fraction=self._saturated / self.steps if self.steps else 0.0,
+            refused=dict(self.refused),
+            refused_in_window=total_refused - self._refused_reported,
+            dropped_samples=self._samples.lost,
+            extra={
+                "steps": self.steps,
+                "republished": self.republished,
+                "out_of_order_samples": self._samples.out_of_order,
+                "loop_mode": self.cfg.loop_mode,
+            },
+        )
+        self._refused_reported = total_refused
+        return [health_status(self.get_fully_qualified_name(), health)]
+
     def _on_params(self, cfg: ControllerNodeConfig, names: tuple[str, ...]) -> None:
         self._report_stability(cfg)
+        if cfg.watchdog_periods != self.cfg.watchdog_periods:
+            self._wd = Watchdog(cfg.watchdog_periods, cfg.period_ns)
         self.cfg = cfg
         ctrl = PCSMCController(cfg.nominal, cfg.controller, cfg.period_ns * 1e-9)
         if self._started:
