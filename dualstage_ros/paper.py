@@ -28,6 +28,7 @@ import matplotlib
 matplotlib.use("Agg")
 
 import matplotlib.pyplot as plt
+import numpy as np
 
 from .core.metrics import RunData, compute_metrics
 from .core.simulate import SimConfig, simulate
@@ -161,9 +162,13 @@ def _move_figure(a: tuple[str, RunData], b: tuple[str, RunData], title: str, pat
     ax.plot(b[1].t * 1e3, b[1].yr * 1e3, "k--", lw=1.0, label="reference $y_r$")
     overlay([(f"{a[0]}: end point y", a[1]), (f"{b[0]}: end point y", b[1])], "y", ax, 1e3, styles)
     _panel(ax, "position [mm]")
-    overlay([(a[0], a[1]), (b[0], b[1])], "error", axes[1], 1e6, styles)
+
+    def peak(run: RunData, values: Any) -> str:
+        return f"max |.| {float(np.max(np.abs(values))) * 1e6:.2f} µm"
+
+    overlay([(f"{lab}: {peak(r, r.error)}", r) for lab, r in (a, b)], "error", axes[1], 1e6, styles)
     _panel(axes[1], "error $e = y - y_r$ [µm]")
-    overlay([(a[0], a[1]), (b[0], b[1])], "y2", axes[2], 1e6, styles)
+    overlay([(f"{lab}: {peak(r, r.y2)}", r) for lab, r in (a, b)], "y2", axes[2], 1e6, styles)
     _panel(axes[2], "fine stroke $y_2$ [µm]")
     ax = axes[3]
     for (label, run), st in zip((a, b), styles, strict=True):

@@ -181,3 +181,23 @@ def test_cli_bad_config_exits_2_naming_the_key(tmp_path: Path) -> None:
     proc = _simulate("--config", str(cfg), check=False)
     assert proc.returncode == 2
     assert "lambda_endd" in proc.stderr
+
+
+def test_paper_figures_and_table(tmp_path: Path) -> None:
+    from dualstage_ros.paper import paper_cases, write_paper
+
+    paths = write_paper(load_sim_config(), tmp_path)
+    names = sorted(p.name for p in paths)
+    assert names == [
+        "fig3_step_response.png",
+        "fig4_perturbations.png",
+        "fig5_observer.png",
+        "fig6_null_motion.png",
+        "metrics.md",
+    ]
+    for p in paths[:-1]:
+        assert p.read_bytes()[:4] == b"\x89PNG" and p.stat().st_size > 30_000
+    table = (tmp_path / "metrics.md").read_text()
+    rows = [line for line in table.splitlines() if line.startswith("| Fig")]
+    assert len(rows) == len(paper_cases(load_sim_config())) == 5
+    assert "not settled" in rows[2]  # without the observer the 1 um band is never reached
