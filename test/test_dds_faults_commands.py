@@ -36,6 +36,7 @@ def stage(tmp_path: Path) -> Iterator[tuple[Supervisor, Probe]]:
                 "stage_simulator",
                 "perturbation.enabled:=false",
                 "watchdog_periods:=3",
+                "wait_for_peers:=false",
                 rate=RATE,
             ),
         )
