@@ -7,9 +7,13 @@ stamp order; a stamp seen twice (lockstep re-publish) counts once. For each samp
   one stamped before ``t_k``, propagated to ``t_k`` by the second-order Taylor expansion
   ``yr + vr*dt + ar*dt^2/2``, ``vr + ar*dt`` (as the controller does); before the first
   reference, the first one;
-- command ``u_k`` and ``controller_state``: the first message received (bag order) after the
-  sample's ``joint_states`` and before the next sample's (the answer to state k); a sample
-  without an answer keeps the previous command (zero before the first one).
+- command ``u_k``: the command echoing the sample's stamp (``layout.dim[1]`` labelled
+  ``stamp``), else the first ``command`` received (bag order) after the sample's
+  ``joint_states`` (the answer to state k); a sample without an answer keeps the previous
+  command (zero before the first one);
+- ``controller_state``: likewise by echoed stamp, else the first one received after the
+  command of sample k (the controller publishes it right after that command; the next state
+  may arrive in between).
 
 The topics are looked up under any namespace: ``/ns/joint_states`` is used if no
 ``/joint_states`` exists (the first namespace in sorted order). ``info`` holds ``alpha`` and
@@ -100,7 +104,7 @@ def load_run(path: str | Path) -> RunData:
     msgs: list[BagMessage] = list(iter_messages(path, topics=list(by_name)))
     states: list[tuple[int, float, float, int]] = []  # stamp, y1, y2, order
     refs: dict[int, tuple[float, float, float]] = {}
-    answers: list[tuple[int, str, np.ndarray]] = []  # order, kind, data
+    answers: list[tuple[int, str, np.ndarray, int | None]] = []  # order, kind, data, stamp
     labels: tuple[str, ...] = ()
     seen_stamps: set[int] = set()
     for order, m in enumerate(msgs):
@@ -121,7 +125,7 @@ def load_run(path: str | Path) -> RunData:
             arr = decode_float64_multi_array(m.data)
             if kind == "controller_state" and not labels and arr.dims:
                 labels = tuple(x for x in arr.dims[0][0].split(",") if x)
-            answers.append((order, kind, arr.data))
+            answers.append((order, kind, arr.data, _echoed_stamp(arr.dims)))
     if not states:
         raise InputError(f"bag {str(path)!r}: no joint_states samples")
     if not refs:
@@ -148,18 +152,34 @@ def load_run(path: str | Path) -> RunData:
     k_int = len(labels)
     internals = np.full((n, k_int), np.nan) if k_int else None
     have_i = np.zeros(n, dtype=bool)
-    for order, kind, data in answers:
-        pos = int(np.searchsorted(arr_orders, order, side="right")) - 1
-        if pos < 0:
-            continue
-        k = int(arrival[pos])
+    index_of_stamp = {int(st): i for i, st in enumerate(stamps)}
+    has_commands = any(kind == "command" for _o, kind, _d, _e in answers)
+    last_cmd_k = -1
+    for order, kind, data, echoed in answers:
+        # a command that echoes its state's stamp answers that state (arrival order across
+        # topics is not guaranteed, e.g. composed runs); else: the state received before it
+        k_echo = index_of_stamp.get(echoed) if echoed is not None else None
+        if k_echo is not None:
+            k = k_echo
+        else:
+            pos = int(np.searchsorted(arr_orders, order, side="right")) - 1
+            if pos < 0:
+                continue
+            k = int(arrival[pos])
         if kind == "command":
             if not have_u[k] and data.shape[0] >= 2:
                 u[k] = data[:2]
                 have_u[k] = True
-        elif internals is not None and not have_i[k] and data.shape[0] == k_int:
-            internals[k] = data
-            have_i[k] = True
+                last_cmd_k = k
+        elif internals is not None and data.shape[0] == k_int:
+            # without an echoed stamp: the controller publishes controller_state right after
+            # the command of the same step, so pair it with that command (the next state may
+            # have arrived in between)
+            if k_echo is None and has_commands:
+                k = last_cmd_k
+            if k >= 0 and not have_i[k]:
+                internals[k] = data
+                have_i[k] = True
     for k in range(1, n):  # hold the previous answer where none arrived
         if not have_u[k]:
             u[k] = u[k - 1]
@@ -181,3 +201,12 @@ def load_run(path: str | Path) -> RunData:
         internal_labels=labels if internals is not None else (),
         info=info,
     )
+
+
+def _echoed_stamp(dims: Any) -> int | None:
+    """The state stamp [ns] a command echoes in ``layout.dim[1]`` (label ``"stamp"``, size =
+    sec, stride = nanosec; see ``conversions.fill_command``), or ``None``."""
+    for dim in tuple(dims)[1:2]:
+        if dim[0] == "stamp":
+            return int(dim[1]) * 1_000_000_000 + int(dim[2])
+    return None

@@ -20,6 +20,7 @@ file in the bag (MCAP metadata ``dualstage_config``, key ``yaml``).
 
 from __future__ import annotations
 
+import bisect
 import datetime as _dt
 import importlib
 import os
@@ -197,6 +198,7 @@ class BagRecorder(Node):
         self._types: dict[str, str] = {}
         self._taken: list[tuple[str, Any, Any]] = []  # (topic, subscription, msg class)
         self._waitset: Any = None
+        self._pending: list[tuple[int, str, bytes, Mapping[str, Any]]] = []
         self._sim_time = bool(self.get_parameter("use_sim_time").value)
         self._sim_now = 0
         # The subscriptions live on a helper node that no executor spins: spin_recorder() takes
@@ -286,29 +288,44 @@ class BagRecorder(Node):
                 continue
             self._subscribe(name, types[0], self.get_publishers_info_by_topic(name))
 
-    def take(self, timeout_s: float) -> int:
+    def take(self, timeout_s: float, final: bool = False) -> int:
         """Wait up to ``timeout_s`` for messages, take every available one, write them.
 
-        The batch is written in reception order (``MessageInfo.received_timestamp``). Log time:
-        the reception time (system clock), or with ``use_sim_time`` the newest ``/clock``
-        value received before the message (its own value for a ``/clock`` message).
+        Messages are written in reception order (``MessageInfo.received_timestamp``, system
+        clock) across all topics: a pass takes from every subscription after noting the time
+        ``t_pass``; what was received before ``t_pass`` is complete and is written sorted,
+        newer messages wait for the next pass (so a message that arrived on one topic just
+        after another topic was taken is never written out of order). ``final`` writes all.
+        Log time: the reception time, or with ``use_sim_time`` the newest ``/clock`` value
+        received before the message (its own value for a ``/clock`` message). Returns the
+        number of messages written.
         """
         if not self._taken:
             time.sleep(timeout_s)
             return 0
-        ready = self._wait(int(timeout_s * 1e9))
-        if not ready:
+        pending = self._pending
+        if pending:
+            timeout_s = min(timeout_s, 0.001)
+        if not self._wait(int(timeout_s * 1e9)) and not pending:
             return 0
-        batch: list[tuple[int, str, bytes, Mapping[str, Any]]] = []
-        for topic, sub, cls in ready:
+        t_pass = time.time_ns()
+        batch = pending
+        for topic, sub, cls in self._taken:
             take = sub.handle.take_message
             while True:
                 got = take(cls, True)
                 if got is None:
                     break
                 data, info = got
-                batch.append((int(info.get("received_timestamp") or 0), topic, data, info))
+                recv = int(info.get("received_timestamp") or 0) or t_pass - 1
+                batch.append((recv, topic, data, info))
         batch.sort(key=lambda b: b[0])
+        cut = len(batch) if final else bisect.bisect_left(batch, t_pass, key=lambda b: b[0])
+        self._pending = batch[cut:]
+        self._write_batch(batch[:cut])
+        return cut
+
+    def _write_batch(self, batch: Sequence[tuple[int, str, bytes, Mapping[str, Any]]]) -> None:
         writer = self.writer
         sim = self._sim_time
         for recv, topic, data, info in batch:
@@ -319,7 +336,7 @@ class BagRecorder(Node):
                         continue
                 log = self._sim_now
             else:
-                log = recv or time.time_ns()
+                log = recv
             if not writer.has_topic(topic):
                 offers = [
                     qos_to_dict(o.qos_profile) for o in self.get_publishers_info_by_topic(topic)
@@ -333,7 +350,6 @@ class BagRecorder(Node):
                 int(info.get("publication_sequence_number") or 0),
             )
         self.received += len(batch)
-        return len(batch)
 
     def _wait(self, timeout_ns: int) -> list[tuple[str, Any, Any]]:
         from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
@@ -363,12 +379,16 @@ class BagRecorder(Node):
 
     def close(self) -> Path:
         """Take what is still queued (if the context is alive), finalize the bag (idempotent)."""
-        if not self.writer.closed and self.context.ok():
+        if not self.writer.closed:
             try:
-                while self.take(0.0):
-                    pass
-            except Exception:  # shutting down: keep what was written
+                if self.context.ok():
+                    while self.take(0.0):
+                        pass
+                    self.take(0.0, final=True)
+            except Exception:  # shutting down: keep what was taken
                 pass
+            rest, self._pending = self._pending, []
+            self._write_batch(rest)
         return self.writer.close()
 
     def destroy_node(self) -> None:
