@@ -615,9 +615,17 @@ class BatchPCSMCController:
             raise InputError(
                 f"{name}: shape {a.shape}: expected an array of shape ({self.batch_size},)"
             )
-        if not np.all(np.isfinite(a)):
+        if not np.isfinite(a).all():
             raise InputError(f"{name}: expected finite values (got {a[~np.isfinite(a)][:3]})")
         return a
+
+    def _ref_val(self, name: str, v: object) -> float | FloatArray:
+        """A reference field: a finite scalar (fast path, no numpy) or an array of shape (B,)."""
+        if isinstance(v, float) or (isinstance(v, int) and not isinstance(v, bool)):
+            if not math.isfinite(v):
+                raise InputError(f"{name} = {v!r}: expected a finite number")
+            return float(v)
+        return self._ref_arr(name, v)
 
     def _ref_arr(self, name: str, v: object) -> FloatArray:
         a = np.asarray(v, dtype=np.float64)
@@ -659,11 +667,11 @@ class BatchPCSMCController:
         """One control period for the whole batch (see :meth:`PCSMCController.step`)."""
         y1a = self._arr("y1", y1)
         y2a = self._arr("y2", y2)
-        rp = self._ref_arr("ref.position", ref.position)
-        rv = self._ref_arr("ref.velocity", ref.velocity)
-        ra = self._ref_arr("ref.acceleration", ref.acceleration)
+        rp = self._ref_val("ref.position", ref.position)
+        rv = self._ref_val("ref.velocity", ref.velocity)
+        ra = self._ref_val("ref.acceleration", ref.acceleration)
         if ref_next is not None:
-            ra = (self._ref_arr("ref_next.velocity", ref_next.velocity) - rv) / self.dt
+            ra = (self._ref_val("ref_next.velocity", ref_next.velocity) - rv) / self.dt
         if not self._initialized:
             self.reset(y1a, y2a)
         r = self._ref
@@ -736,10 +744,15 @@ class BatchPCSMCController:
         self._u1pp, self._u1p = u1p, u1
         self._u2pp, self._u2p = u2p, u2
         sat = (u1 != r1) | (u2 != r2)
-        internals = np.stack(
-            [e, e1, s1, s2, v1a, v2a, p1, p2, ph1, ph2, us1, us2, un1, un2, r1, r2], axis=1
-        )
-        return BatchControlOutput(np.stack([u1, u2], axis=1), sat, internals)
+        internals = np.empty((len(INTERNAL_LABELS), self.batch_size))
+        for i, col in enumerate(
+            (e, e1, s1, s2, v1a, v2a, p1, p2, ph1, ph2, us1, us2, un1, un2, r1, r2)
+        ):
+            internals[i] = col
+        u = np.empty((2, self.batch_size))
+        u[0] = u1
+        u[1] = u2
+        return BatchControlOutput(u.T, sat, internals.T)
 
 
 # ----------------------------------------------------------------------------- stability
