@@ -622,6 +622,14 @@ def test_bad_measurements_raise_naming_the_quantity() -> None:
         ctrl.step(0.0, 0.0, None, None, REST, applied=(0.0,))  # type: ignore[arg-type]
     with pytest.raises(InputError, match="u1"):
         ctrl.reset(0.0, 0.0, u1=math.nan)
+    with pytest.raises(InputError, match="y1 = None"):
+        ctrl.step(None, 0.0, None, None, REST)  # type: ignore[arg-type]
+    with pytest.raises(InputError, match="v1 = '1'"):
+        ctrl.step(0.0, 0.0, "1", 0.0, REST)  # type: ignore[arg-type]
+    with pytest.raises(InputError, match=r"ref = 0\.0"):
+        ctrl.step(0.0, 0.0, None, None, 0.0)  # type: ignore[arg-type]
+    with pytest.raises(InputError, match=r"ref_next\.velocity"):
+        ctrl.step(0.0, 0.0, None, None, REST, ref_next=Ref(velocity=math.inf))
 
 
 @pytest.mark.parametrize(

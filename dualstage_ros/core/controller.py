@@ -475,20 +475,35 @@ class PCSMCController:
         period that is what the reference needs, and it removes the error a bang-bang switch
         inside a period otherwise causes (docs/controller.md).
         """
-        if not (-math.inf < y1 < math.inf) or not (-math.inf < y2 < math.inf):
+        try:
+            if not (-math.inf < y1 < math.inf) or not (-math.inf < y2 < math.inf):
+                _finite("y1", y1)
+                _finite("y2", y2)
+            rp, rv, ra = ref.position, ref.velocity, ref.acceleration
+            if not (-math.inf < rp + rv + ra < math.inf):
+                _finite("ref.position", rp)
+                _finite("ref.velocity", rv)
+                _finite("ref.acceleration", ra)
+                raise InputError(f"ref = {ref!r}: expected finite position, velocity, acceleration")
+            if ref_next is not None:
+                vn = ref_next.velocity
+                if not (-math.inf < vn < math.inf):
+                    _finite("ref_next.velocity", vn)
+                ra = (vn - rv) / self.dt
+        except (TypeError, AttributeError):
             _finite("y1", y1)
             _finite("y2", y2)
-        rp, rv, ra = ref.position, ref.velocity, ref.acceleration
-        if not (-math.inf < rp + rv + ra < math.inf):
-            _finite("ref.position", rp)
-            _finite("ref.velocity", rv)
-            _finite("ref.acceleration", ra)
-            raise InputError(f"ref = {ref!r}: expected finite position, velocity, acceleration")
-        if ref_next is not None:
-            vn = ref_next.velocity
-            if not (-math.inf < vn < math.inf):
-                _finite("ref_next.velocity", vn)
-            ra = (vn - rv) / self.dt
+            for name, obj in (("ref", ref), ("ref_next", ref_next)):
+                if obj is None and name == "ref_next":
+                    continue
+                for f in ("position", "velocity", "acceleration"):
+                    if not hasattr(obj, f):
+                        raise InputError(
+                            f"{name} = {obj!r}: expected a reference sample with position, "
+                            "velocity, acceleration"
+                        ) from None
+                    _finite(f"{name}.{f}", getattr(obj, f))
+            raise
         if not self._initialized:
             self.reset(y1, y2)
         if applied is not None:
@@ -506,7 +521,10 @@ class PCSMCController:
             )
         else:
             measured = True
-            if not (-math.inf < v1 < math.inf) or not (-math.inf < v2 < math.inf):
+            try:
+                if not (-math.inf < v1 < math.inf) or not (-math.inf < v2 < math.inf):
+                    raise TypeError
+            except TypeError:
                 _finite("v1", v1)
                 _finite("v2", v2)
         c1, c2 = self._c
