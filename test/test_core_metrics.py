@@ -196,3 +196,25 @@ def test_bad_run_data_and_tolerance_are_refused_naming_the_quantity() -> None:
         )
     with pytest.raises(InputError, match="settle_tolerance_m"):
         compute_metrics(_run(t, np.zeros(5)), settle_tolerance_m=0.0)
+
+
+def test_detect_move_on_a_replanned_queue_from_the_real_generator() -> None:
+    """A goal mid-move and a queued second move with dwell: start of the first move, its switch,
+    and the end of the last move are found from the samples (as in a bag of a ROS run)."""
+    from dualstage_ros.core.trajectory import ReferenceGenerator, TrajectoryConfig
+
+    model = StageModel(A, B)
+    gen = ReferenceGenerator(model, TrajectoryConfig(alpha=0.9, targets_m=(0.005,)))
+    assert gen.set_goal(0.002, 0.01).ok  # re-plan during the acceleration of the 5 mm move
+    gen.queue_target(-0.001, dwell_s=0.02)
+    t = np.arange(0, gen.end_time + 0.05, 5e-4)
+    pos, vel, acc = gen.sample_array(t)
+    mv = detect_move(_run(t, np.zeros(t.size), yr=pos, vr=vel, ar=acc), model)
+    first = gen.segments[0]
+    assert abs(mv.t_start_s - first.t_start) < 1e-9
+    assert abs(mv.t_final_s - gen.end_time) < 2e-6
+    # the first switch is that of the re-planned move (the velocity peak), not of the 5 mm plan
+    replanned = next(s for s in gen.segments if s.target == 0.002)
+    assert abs(mv.t_switch_s - replanned.t_switch) < 2e-6
+    assert mv.moves == 2  # the dwell separates two moves
+    assert mv.alpha == pytest.approx(0.9, rel=1e-9)
