@@ -61,6 +61,7 @@ NODES = ("trajectory_generator", "pcsmc_controller", "stage_simulator")
 RECORDER = "bag_recorder"
 COMPOSED = "dualstage_composed"
 STAGE = "stage_simulator"
+DRAIN_S = 0.5  # after the stage is done, before the other nodes are stopped [s]
 
 
 def register(subparsers: Any) -> None:
@@ -576,6 +577,9 @@ def execute(plan: RunPlan, domain_id: int | None, timeout_s: float, quiet: bool)
                 progress.done()
                 sup.check()  # the stage's own exit status (0 = done)
                 cpu.sample(children)
+                # the nodes are idle now; give reliable retransmissions to the recorder a moment
+                t_drain = time.monotonic() + DRAIN_S
+                _wait_until("drain", lambda: time.monotonic() > t_drain, 5.0, mon, tick)
                 # stop the rest: nodes first, the recorder last (it finalizes the bag)
                 others = [c.name for c in sup if c.alive() and c.name != RECORDER]
                 for name in others:

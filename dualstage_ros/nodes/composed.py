@@ -11,6 +11,7 @@ the stage's run is done and ``exit_when_done`` is true.
 
 from __future__ import annotations
 
+import contextlib
 import sys
 from collections.abc import Sequence
 
@@ -42,9 +43,30 @@ def main(args: Sequence[str] | None = None) -> int:
         return list(nodes)
 
     def done() -> bool:
-        return bool(holder) and holder[0].done and holder[0].cfg.exit_when_done
+        if not (bool(holder) and holder[0].done and holder[0].cfg.exit_when_done):
+            return False
+        _flush(nodes_built)
+        return True
 
-    return run_nodes("dualstage_composed", factory, args, done=done)
+    nodes_built: list[Node] = []
+
+    def factory_all() -> list[Node]:
+        nodes_built.extend(factory())
+        return nodes_built
+
+    return run_nodes("dualstage_composed", factory_all, args, done=done)
+
+
+def _flush(nodes: Sequence[Node], timeout_s: float = 2.0) -> None:
+    """Before the process exits: let every subscriber in other processes (the recorder)
+    acknowledge the last samples of every publisher of ``nodes`` (reliable QoS), or give up
+    after ``timeout_s`` per publisher."""
+    from rclpy.duration import Duration
+
+    for node in nodes:
+        for pub in list(node.publishers):
+            with contextlib.suppress(Exception):  # best effort at exit
+                pub.wait_for_all_acked(Duration(nanoseconds=int(timeout_s * 1e9)))
 
 
 if __name__ == "__main__":
