@@ -15,7 +15,7 @@
 
 /**:
   ros__parameters:
-    control_rate_hz: 5000.0  # control rate of the whole loop; a finite value in [1, 1e+06] [Hz]
+    control_rate_hz: 5000.0  # control rate of the whole loop (docs/simulation.md); a finite value in [1, 1e+06] [Hz]
     nominal:
       coarse:
         a: 2.146  # viscous pole B_e/J_e of the stage; a finite value > 0 [1/s]
@@ -39,6 +39,7 @@ pcsmc_controller:
     p_end: 500.0  # end-point reaching gain P; a finite value in (0, 100000] [rad/s]
     mode: dual  # controller structure; one of 'dual', 'coarse_only'
     velocity_source: auto  # velocity used by the controller: measured if present, measured (required) or estimated; one of 'auto', 'measured', 'estimated'
+    gain_design: continuous  # continuous: the gains of eq 26 as printed (K = lambda P, lambda + P); discrete: equivalent gains that put the sampled closed-loop poles at exp(-lambda dt), exp(-P dt); one of 'continuous', 'discrete'
     on_unstable: error  # gains outside the discrete-time stability bound: refuse, warn loudly, or accept; one of 'error', 'warn', 'ignore'
     stability_gain_tolerance: 0.3  # relative error of the plant gains b_j the stability check must tolerate (checked at b_j * (1 +- tol), both stages); a finite value in [0, 0.9]
     observer:

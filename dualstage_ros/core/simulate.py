@@ -45,7 +45,7 @@ class SimConfig:
     """One offline run: shared rate and nominal model, the three node configs, run options."""
 
     control_rate_hz: float = param(
-        2000.0, "control rate of the whole loop", unit="Hz", lo=1.0, hi=1e6
+        5000.0, "control rate of the whole loop (docs/simulation.md)", unit="Hz", lo=1.0, hi=1e6
     )
     nominal: DualStageModel = field(default_factory=DualStageModel)
     trajectory: TrajectoryConfig = field(default_factory=TrajectoryConfig)
