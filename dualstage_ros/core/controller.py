@@ -48,6 +48,10 @@ q_cutoff_hz``), each first-order section discretized exactly for its input held 
 period: ``x_k = beta x_{k-1} + (1 - beta) in_k``, ``beta = exp(-w_c dt)`` (unit DC gain, no extra
 delay). ``q_order = 0`` uses the raw estimate.
 
+Options: ``gain_design = "discrete"`` replaces ``K_p = lambda P``, ``K_d = lambda + P`` by the
+gains that put the sampled poles at ``exp(-lambda dt)``, ``exp(-P dt)`` (:func:`_pd_gains`);
+``step(..., ref_next=...)`` feeds forward the period-average reference acceleration.
+
 Stability: :func:`check_stability` builds the linear closed-loop transition matrix of the exact
 ZOH plant and *this* controller code (by probing it with unit states) and returns its spectral
 radius. The controller refuses (``on_unstable = "error"``), warns about (``"warn"``) or accepts
