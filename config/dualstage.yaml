@@ -4,7 +4,7 @@
 # b2 = 40.97 m/s^2 (fine), lambda1 = P1 = 100 rad/s, lambda = P = 500 rad/s, a 5 mm move.
 # Choices not in the paper (evidence in docs/simulation.md):
 #   control_rate_hz = 5000: lambda*dt = 0.1 rad/sample (the discrete bound is lambda*dt < 1);
-#     the 5 mm move tracks within ~2 um without input saturation (1 kHz: ~20 um, 15 % saturated).
+#     the 5 mm move tracks within ~2 um without input saturation (1 kHz: ~25 um, 15 % saturated).
 #   observer.q_cutoff_hz = 300: Q(s) corner ~4x the end-point bandwidth (80 Hz), so the observer
 #     follows the 10-15 Hz disturbances (100 Hz: max |e| 4.6 um, 300 Hz: 2.0 um); the closed loop
 #     stays stable down to 1 kHz with the b +-30 % check (spectral radius 0.94).
@@ -12,6 +12,7 @@
 #   Everything else: the core defaults (perturbation set: docs/plant.md).
 # Every line: description; allowed range [unit]. Node-only parameters (mode, real_time_factor, ...)
 # are declared by the nodes; the `dualstage` key holds offline-only run options.
+# Regenerate after a change of the core defaults: python -m dualstage_ros.config --write
 
 /**:
   ros__parameters:

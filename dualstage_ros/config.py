@@ -368,3 +368,70 @@ def _check_finite(tree: Any, path: str = "") -> None:
             _check_finite(v, f"{path}.{k}" if path else str(k))
     elif isinstance(tree, float) and not math.isfinite(tree):
         raise ConfigurationError(f"{path} = {tree!r}: expected a finite value to write YAML")
+
+
+#: values of config/dualstage.yaml that are not the core defaults (evidence: docs/simulation.md)
+PACKAGE_OVERRIDES: dict[str, dict[str, Any]] = {
+    "controller": {"observer.q_cutoff_hz": 300.0},
+}
+
+PACKAGE_HEADER = """\
+dualstage_ros: the one configuration of the nodes (ros2 run ... --ros-args --params-file) and
+of the offline simulator (dualstage simulate --config). SI units; inputs u normalized to [-1, 1].
+Values: the paper (section 6): a1 = 2.146 1/s, b1 = 10.93 m/s^2 (coarse), a2 = 2.695 1/s,
+b2 = 40.97 m/s^2 (fine), lambda1 = P1 = 100 rad/s, lambda = P = 500 rad/s, a 5 mm move.
+Choices not in the paper (evidence in docs/simulation.md):
+  control_rate_hz = 5000: lambda*dt = 0.1 rad/sample (the discrete bound is lambda*dt < 1);
+    the 5 mm move tracks within ~2 um without input saturation (1 kHz: ~25 um, 15 % saturated).
+  observer.q_cutoff_hz = 300: Q(s) corner ~4x the end-point bandwidth (80 Hz), so the observer
+    follows the 10-15 Hz disturbances (100 Hz: max |e| 4.6 um, 300 Hz: 2.0 um); the closed loop
+    stays stable down to 1 kHz with the b +-30 % check (spectral radius 0.94).
+  alpha = 0.9: the reference leaves the feedback 10 % of the input (ERRATA.md).
+  Everything else: the core defaults (perturbation set: docs/plant.md).
+Every line: description; allowed range [unit]. Node-only parameters (mode, real_time_factor, ...)
+are declared by the nodes; the `dualstage` key holds offline-only run options.
+Regenerate after a change of the core defaults: python -m dualstage_ros.config --write"""
+
+
+def package_yaml() -> str:
+    """The text of ``config/dualstage.yaml``: the core defaults + :data:`PACKAGE_OVERRIDES`."""
+    import dataclasses
+
+    from .core.simulate import SimConfig
+    from .core.spec import replace_flat
+
+    cfg = SimConfig()
+    changes = {
+        fld: replace_flat(getattr(cfg, fld), values) for fld, values in PACKAGE_OVERRIDES.items()
+    }
+    return dump_yaml(dataclasses.replace(cfg, **changes), header=PACKAGE_HEADER)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m dualstage_ros.config [--write | --check]``: print, write or check the package
+    file against the core defaults + overrides (``--check`` exits 1 when it is stale)."""
+    import argparse
+    import sys
+
+    ap = argparse.ArgumentParser(prog="python -m dualstage_ros.config", description=main.__doc__)
+    ap.add_argument("--write", action="store_true", help="write config/dualstage.yaml")
+    ap.add_argument("--check", action="store_true", help="exit 1 if the file is stale")
+    args = ap.parse_args(argv)
+    text = package_yaml()
+    path = Path(__file__).resolve().parents[1] / "config" / "dualstage.yaml"
+    if args.write:
+        path.write_text(text)
+        print(f"wrote {path}")
+    elif args.check:
+        current = path.read_text() if path.is_file() else ""
+        if current != text:
+            print(f"{path} is stale: run python -m dualstage_ros.config --write", file=sys.stderr)
+            return 1
+        print(f"{path} is current")
+    else:
+        sys.stdout.write(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
