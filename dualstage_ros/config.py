@@ -267,7 +267,8 @@ def default_config_path() -> Path:
 
     The source tree's copy when this module runs from a checkout (``config/`` beside the
     package: an installed share copy may be stale there), else the ament index share directory
-    (``<prefix>/share/dualstage_ros/config``) of an installed package.
+    (``<prefix>/share/dualstage_ros/config``) of an installed package, else the share directory
+    of the prefix this module is installed in (no ament environment set up).
     """
     src = Path(__file__).resolve().parents[1] / "config" / "dualstage.yaml"
     if src.is_file():
@@ -282,6 +283,16 @@ def default_config_path() -> Path:
             return candidate
     except (ImportError, OSError, LookupError, ValueError):
         pass
+    # installed without an ament environment: <prefix>/lib/pythonX.Y/site-packages/dualstage_ros
+    # (colcon install or pip data_files) -> <prefix>/share/dualstage_ros/config
+    import sys
+
+    here = Path(__file__).resolve()
+    for prefix in (here.parents[4] if len(here.parents) > 4 else None, Path(sys.prefix)):
+        if prefix is not None:
+            candidate = prefix / "share" / "dualstage_ros" / "config" / "dualstage.yaml"
+            if candidate.is_file():
+                return candidate
     raise ConfigurationError(
         "config/dualstage.yaml: not found beside the source tree nor in the ament index share "
         "directory of dualstage_ros; pass --config FILE"
