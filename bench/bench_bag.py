@@ -119,37 +119,66 @@ def bench_recorder(rate: float, seconds: float, domain: int, tmp: Path) -> dict[
         rec_log.close()
 
 
+def run_bench(
+    seconds: float = 5.0,
+    rates: tuple[float, ...] = (1000.0, 2000.0, 5000.0),
+    domain_id: int | None = None,
+    flood: bool = True,
+) -> dict[str, Any]:
+    """All figures as one dict (callable from bench/bench_loop.py for a combined run)."""
+    from dualstage_ros import rosenv
+
+    lease = rosenv.lease_domain_id(domain_id)
+    try:
+        writer = bench_writer()
+        rows = []
+        with tempfile.TemporaryDirectory(prefix="dualstage-bench-bag-") as tmp:
+            for r in [*rates, *([float("inf")] if flood else [])]:
+                rows.append(bench_recorder(r, seconds, lease.domain_id, Path(tmp)))
+    finally:
+        lease.release()
+    return {"writer_msgs_per_s": writer, "recorder": rows, "seconds": seconds}
+
+
+def format_results(res: dict[str, Any]) -> str:
+    """Markdown table of :func:`run_bench` results."""
+    lines = [f"machine: {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.2f}", ""]
+    lines.append("BagWriter.write (raw CDR joint_states, no DDS):")
+    for comp, v in res["writer_msgs_per_s"].items():
+        lines.append(f"  {comp:5s} {v:10.0f} msg/s")
+    lines += [
+        "",
+        f"bag_recorder over DDS, 3 topics, {res['seconds']:g} s per rate:",
+        "",
+        "| loop rate | achieved | published | recorded | dropped | recorded msg/s | rec CPU |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for row in res["recorder"]:
+        rate = "flood" if row["rate_hz"] == float("inf") else f"{row['rate_hz']:.0f} Hz"
+        lines.append(
+            f"| {rate} | {row['achieved_hz']:.0f} Hz | {row['published']} | {row['recorded']} | "
+            f"{row['dropped']} | {row['recorded_msgs_per_s']:.0f} | "
+            f"{row['recorder_cpu_percent']:.0f} % |"
+        )
+    return "\n".join(lines)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--seconds", type=float, default=5.0)
     ap.add_argument("--rates", type=float, nargs="+", default=[1000.0, 2000.0, 5000.0])
     ap.add_argument("--no-flood", action="store_true")
-    ap.add_argument("--domain-id", type=int, default=49)
+    ap.add_argument("--domain-id", type=int, default=None, help="default: a free one")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
-    writer = bench_writer()
-    rows = []
-    with tempfile.TemporaryDirectory() as tmp:
-        rates = list(args.rates) + ([] if args.no_flood else [float("inf")])
-        for r in rates:
-            rows.append(bench_recorder(r, args.seconds, args.domain_id, Path(tmp)))
+    res = run_bench(args.seconds, tuple(args.rates), args.domain_id, not args.no_flood)
     if args.json:
-        print(json.dumps({"writer_msgs_per_s": writer, "recorder": rows}))
-        return 0
-    print(f"machine: {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.2f}")
-    print("\nBagWriter.write (raw CDR joint_states, no DDS):")
-    for comp, v in writer.items():
-        print(f"  {comp:5s} {v:10.0f} msg/s")
-    print(f"\nbag_recorder over DDS, 3 topics, {args.seconds:g} s per rate:\n")
-    print("| loop rate | achieved | published | recorded | dropped | recorded msg/s | rec CPU |")
-    print("|---|---|---|---|---|---|---|")
-    for row in rows:
-        rate = "flood" if row["rate_hz"] == float("inf") else f"{row['rate_hz']:.0f} Hz"
-        print(
-            f"| {rate} | {row['achieved_hz']:.0f} Hz | {row['published']} | {row['recorded']} | "
-            f"{row['dropped']} | {row['recorded_msgs_per_s']:.0f} | "
-            f"{row['recorder_cpu_percent']:.0f} % |"
-        )
+        for row in res["recorder"]:
+            if row["rate_hz"] == float("inf"):
+                row["rate_hz"] = "flood"
+        print(json.dumps(res))
+    else:
+        print(format_results(res))
     return 0
 
 
