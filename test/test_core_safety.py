@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import pytest
@@ -190,3 +191,29 @@ def test_safety_config_specs_and_validation() -> None:
         SafetyConfig(command_limit=1.5)
     with pytest.raises(ConfigurationError, match=r"stop_margin_m"):
         SafetyConfig(stop_margin_m=-1.0)
+
+
+def test_reference_restart_from_measured_state_is_bumpless() -> None:
+    """``ReferenceGenerator.restart_from``: the resume plan of a broken loop starts exactly at
+    the measured state and ends at rest at the final target (supports the trajectory node's
+    bumpless re-plan after a controller restart)."""
+    from dualstage_ros.core.model import StageModel
+    from dualstage_ros.core.trajectory import ReferenceGenerator, TrajectoryConfig
+
+    gen = ReferenceGenerator(StageModel(), TrajectoryConfig(targets_m=(0.02,), alpha=0.9))
+    gen.restart_from(0.15, 0.05, 1.0)
+    at = gen.sample(1.0)
+    assert at.position == pytest.approx(0.15, abs=1e-12)
+    assert at.velocity == pytest.approx(0.05, abs=1e-12)
+    assert gen.final_target == 0.02
+    end = gen.sample(gen.end_time + 0.01)
+    assert end.position == pytest.approx(0.02, abs=1e-12) and end.velocity == 0.0
+    # continuity along the resume plan (no jump anywhere)
+    ts = [1.0 + k * 1e-4 for k in range(int((gen.end_time - 1.0) / 1e-4))]
+    ps = [gen.sample(t).position for t in ts]
+    assert max(abs(b - a) for a, b in itertools.pairwise(ps)) < 5e-4
+    # before the (delayed) start: rests at the measured position
+    gen.restart_from(0.1, 0.0, 2.0)
+    assert gen.sample(1.99).position == 0.1 and gen.sample(1.99).velocity == 0.0
+    with pytest.raises(DualStageError, match="position_m"):
+        gen.restart_from(math.nan, 0.0, 3.0)

@@ -80,7 +80,7 @@ class ControllerNodeConfig:
     rt_priority: int
     stability: StabilityReport
     warning: str
-    watchdog_periods: int = 3
+    watchdog_periods: int = 10
 
 
 def _specs() -> dict[str, Any]:
@@ -95,7 +95,7 @@ def _specs() -> dict[str, Any]:
     specs.update(prefixed_specs(ControllerConfig))
     specs["watchdog_periods"] = node_spec(
         "watchdog_periods",
-        3,
+        10,
         "realtime: control periods without a valid joint_states before the command is zeroed",
         lo=1,
         hi=1000,

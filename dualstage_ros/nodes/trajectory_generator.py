@@ -34,7 +34,7 @@ from typing import Any
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64
+from std_msgs.msg import Float64, Float64MultiArray
 
 from .. import qos
 from ..conversions import (
@@ -48,7 +48,8 @@ from ..core.errors import DualStageError
 from ..core.model import DualStageModel
 from ..core.simulate import period_ns
 from ..core.spec import from_flat
-from ..core.trajectory import ReferenceGenerator, TrajectoryConfig
+from ..core.trajectory import ReferenceGenerator, RefSample, TrajectoryConfig
+from ..diagnostics import DiagnosticsPublisher, LoopStats, NodeHealth, health_status
 from ..params import ParameterGuard, node_spec, prefixed_specs
 from ._common import common_specs, run_nodes, set_rt_priority, steady_clock
 
@@ -66,6 +67,7 @@ class TrajectoryNodeConfig:
     mode: str
     start_from_measured: bool
     rt_priority: int
+    outage_periods: int = 50
 
 
 def _specs() -> dict[str, Any]:
@@ -75,6 +77,14 @@ def _specs() -> dict[str, Any]:
         "start_from_measured",
         False,
         "start at rest at the first measured end point y1 + y2 instead of start_position_m",
+    )
+    specs["outage_periods"] = node_spec(
+        "outage_periods",
+        50,
+        "realtime: control periods without any command before the loop counts as broken (the "
+        "reference then follows the measured state; it re-plans from there when commands resume)",
+        lo=1,
+        hi=100000,
     )
     return specs
 
@@ -93,6 +103,7 @@ def _build(v: Mapping[str, Any]) -> TrajectoryNodeConfig:
         str(v["mode"]),
         bool(v["start_from_measured"]),
         int(v["rt_priority"]),
+        outage_periods=int(v["outage_periods"]),
     )
 
 
@@ -133,6 +144,20 @@ class TrajectoryGenerator(Node):
             self.create_subscription(Clock, "/clock", self._on_clock, qos.CLOCK)
         else:
             self.create_timer(cfg.period_ns * 1e-9, self._on_timer, clock=steady_clock())
+        # loop supervision (issue 5, realtime): when the controller stops answering (killed,
+        # restarting) the reference follows the measured state, and when commands come back it
+        # re-plans from where the stage is, so a restarted controller resumes without a jump
+        self._stats = LoopStats()
+        self._cmd_mono: int | None = None
+        self.outage = False
+        self.outages = 0
+        self._meas: Any = None
+        self._outage_sub: Any = None
+        if not self.lockstep:
+            self.create_subscription(
+                Float64MultiArray, "command", self._on_command_seen, qos.COMMAND
+            )
+        self._diag = DiagnosticsPublisher(self, self._collect_diagnostics)
 
     # -- time ---------------------------------------------------------------------------------
     def now_s(self) -> float:
@@ -156,11 +181,32 @@ class TrajectoryGenerator(Node):
         if stamp != self._last_stamp:
             fill_reference(self._msg, stamp, gen.sample(stamp * 1e-9))
             self._last_stamp = stamp
+            self._stats.tick(time.monotonic_ns())
         self._pub.publish(self._msg)
         self.published += 1
 
     def _on_timer(self) -> None:
         now = time.time_ns()
+        mono = time.monotonic_ns()
+        self._stats.tick(mono)
+        cmd = self._cmd_mono
+        if (
+            cmd is not None
+            and not self.outage
+            and mono - cmd > self.cfg.outage_periods * self.cfg.period_ns
+        ):
+            self._enter_outage()
+        if self.outage and self._meas is not None:  # follow the stage (module doc)
+            m = self._meas
+            vel = m.velocities
+            ref = RefSample(
+                m.positions[0] + m.positions[1], 0.0 if vel is None else vel[0] + vel[1], 0.0
+            )
+            fill_reference(self._msg, m.stamp_ns, ref)
+            self._last_stamp = m.stamp_ns
+            self._pub.publish(self._msg)
+            self.published += 1
+            return
         gen = self.gen
         if gen is None:
             return
@@ -215,6 +261,77 @@ class TrajectoryGenerator(Node):
         else:
             self.goals_refused += 1
             self.get_logger().warning(f"goal {target} m at t = {t:.6f} s refused: {result.value}")
+
+    # -- loop supervision (realtime) --------------------------------------------------------
+    def _on_command_seen(self, msg: Float64MultiArray) -> None:
+        self._cmd_mono = time.monotonic_ns()
+        if self.outage and self._meas is not None:
+            self._leave_outage()
+
+    def _enter_outage(self) -> None:
+        self.outage = True
+        self.outages += 1
+        self._meas = None
+        if self._outage_sub is None:
+            self._outage_sub = self.create_subscription(
+                JointState, "joint_states", self._on_state_outage, qos.JOINT_STATES
+            )
+        self.get_logger().warning(
+            f"no command for {self.cfg.outage_periods} periods: the loop is broken; the "
+            "reference follows the measured state until commands resume"
+        )
+
+    def _on_state_outage(self, msg: JointState) -> None:
+        try:
+            self._meas = joint_states_to_sample(msg)
+        except DualStageError:
+            return
+
+    def _leave_outage(self) -> None:
+        """Commands resumed: re-plan from the measured end point to the last target."""
+        m = self._meas
+        y = m.positions[0] + m.positions[1]
+        v = 0.0 if m.velocities is None else m.velocities[0] + m.velocities[1]
+        t = self.now_s()
+        if self.gen is None:
+            traj = dataclasses.replace(self.cfg.trajectory, start_position_m=y, targets_m=())
+            self.gen = ReferenceGenerator(self.cfg.nominal.coarse, traj, t0=t)
+        gen = self.gen
+        target = gen.final_target
+        if abs(v) < 1e-3:
+            # at rest: hold the measured position for outage_periods before moving, so that a
+            # restarted controller has the reference before it moves (no error build-up)
+            gen.restart_from(y, 0.0, t + self.cfg.outage_periods * self.cfg.period_ns * 1e-9)
+        else:
+            gen.restart_from(y, v, t)
+        self.outage = False
+        if self._outage_sub is not None:
+            self.destroy_subscription(self._outage_sub)
+            self._outage_sub = None
+        self.get_logger().info(
+            f"commands resumed: re-planned from the measured end point {y:.9g} m to {target:.9g} m"
+        )
+
+    def _collect_diagnostics(self) -> list[Any]:
+        rt = not self.lockstep
+        health = NodeHealth(
+            loop=self._stats.snapshot(time.monotonic_ns()),
+            expected_rate_hz=self.cfg.control_rate_hz if rt else None,
+            watchdog_trips=self.outages if rt else None,
+            warnings=(
+                ["controller not answering: reference follows the measured state"]
+                if self.outage
+                else []
+            ),
+            extra={
+                "mode": self.cfg.mode,
+                "published": self.published,
+                "goals_accepted": self.goals_accepted,
+                "goals_refused": self.goals_refused,
+                "final_target_m": self.gen.final_target if self.gen is not None else float("nan"),
+            },
+        )
+        return [health_status(self.get_fully_qualified_name(), health)]
 
     def _on_params(self, cfg: TrajectoryNodeConfig, names: tuple[str, ...]) -> None:
         self.cfg = cfg
