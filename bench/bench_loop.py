@@ -256,15 +256,42 @@ def _dualstage(*args: str) -> list[str]:
     return [sys.executable, "-m", "dualstage_ros.cli", *args]
 
 
+def bench_config(workdir: Path, rate_hz: float) -> Path:
+    """The package configuration at ``rate_hz`` with gains that are stable there.
+
+    docs/controller.md: at 500 Hz the paper's end-point gains are refused; use
+    ``lambda_end = p_end = 250`` and ``q_cutoff_hz = 50``; at 1 kHz the YAML's observer +
+    null-motion combination needs ``q_cutoff_hz <= 100``. The bench measures loop timing, so the
+    stability check only warns (``on_unstable = warn``) for any other combination.
+    """
+    import dataclasses
+
+    from dualstage_ros.config import dump_yaml, load_sim_config
+    from dualstage_ros.core.spec import replace_flat
+
+    cfg = load_sim_config(None)
+    changes: dict[str, Any] = {"on_unstable": "warn"}
+    if rate_hz < 1000.0:
+        changes.update({"lambda_end": 250.0, "p_end": 250.0, "observer.q_cutoff_hz": 50.0})
+    elif rate_hz < 2000.0:
+        changes["observer.q_cutoff_hz"] = 100.0
+    cfg = dataclasses.replace(
+        cfg, control_rate_hz=rate_hz, controller=replace_flat(cfg.controller, changes)
+    )
+    path = workdir / f"config_{rate_hz:g}.yaml"
+    path.write_text(dump_yaml(cfg))
+    return path
+
+
 def bench_run(
     mode: str,
     compose: bool,
-    seconds: float,
+    duration_s: float,
     workdir: Path,
     domain_id: int,
     rate_hz: float | None = None,
 ) -> dict[str, Any]:
-    """One ``dualstage run --json`` of ``seconds`` sim time; its summary + the stage's timing."""
+    """One ``dualstage run`` (no bag) of ``duration_s`` sim time; its ``stats.json``."""
     name = f"{mode}{'_composed' if compose else ''}{'' if rate_hz is None else f'_{rate_hz:g}'}"
     out_dir = workdir / name
     argv = _dualstage(
@@ -272,29 +299,26 @@ def bench_run(
         "--mode",
         mode,
         "--json",
+        "--quiet",
         "--no-bag",
         "--out",
         str(out_dir),
         "--domain-id",
         str(domain_id),
         "--duration",
-        f"{seconds:g}",
-        "--stats",
+        f"{duration_s:g}",
     )
     if compose:
         argv.append("--compose")
     if rate_hz is not None:
-        argv += ["--rate", f"{rate_hz:g}"]
-    t0 = time.monotonic()
+        argv += ["--config", str(bench_config(workdir, rate_hz))]
     proc = subprocess.run(
-        argv, capture_output=True, text=True, timeout=seconds * 10 + 120, cwd=ROOT, check=False
+        argv, capture_output=True, text=True, timeout=duration_s * 20 + 300, cwd=ROOT, check=False
     )
-    wall = time.monotonic() - t0
     if proc.returncode != 0:
         raise RuntimeError(f"{' '.join(argv)} failed ({proc.returncode}):\n{proc.stderr[-3000:]}")
-    summary: dict[str, Any] = json.loads(proc.stdout)
-    summary["wall_s"] = wall
-    return summary
+    stats: dict[str, Any] = json.loads((out_dir / "stats.json").read_text())
+    return stats
 
 
 # -- report ---------------------------------------------------------------------------------------
@@ -377,11 +401,6 @@ def print_table(results: dict[str, Any]) -> None:
             )
 
 
-def _timing(summary: dict[str, Any]) -> dict[str, Any]:
-    """The stage timing block of a ``dualstage run --json --stats`` summary."""
-    return dict(summary.get("stats", {}))
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--role", choices=("stage", "trajectory", "controller"), help=argparse.SUPPRESS)
@@ -417,11 +436,15 @@ def main(argv: Sequence[str] | None = None) -> int:
             if "bare" in args.only:
                 results["bare"] = bench_bare(args.seconds, work, lease.domain_id)
             if "lockstep" in args.only:
+                from dualstage_ros.config import load_sim_config
+
+                rate = load_sim_config(None).control_rate_hz
+                # about `seconds` of wall time at the bare loop's step rate
+                sim_s = max(0.2, args.seconds * 1100.0 / rate)
                 for compose in (False, True):
                     key = "lockstep_composed" if compose else "lockstep"
-                    s = bench_run("lockstep", compose, args.seconds, work, lease.domain_id)
-                    st = _timing(s)
-                    r = {"steps_per_s": st.get("steps_per_s"), "samples": s.get("samples")}
+                    st = bench_run("lockstep", compose, sim_s, work, lease.domain_id)
+                    r = {"steps_per_s": st.get("steps_per_s"), "steps": st.get("steps")}
                     if results.get("bare") and r["steps_per_s"]:
                         r["ratio_to_bare"] = r["steps_per_s"] / results["bare"]["steps_per_s"]
                     r["cpu_percent"] = st.get("cpu_percent")
@@ -430,10 +453,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                 rows = []
                 for rate in args.rates:
                     for compose in (False, True):
-                        s = bench_run(
+                        st = bench_run(
                             "realtime", compose, args.seconds, work, lease.domain_id, rate
                         )
-                        st = _timing(s)
                         rows.append(
                             {
                                 "rate_hz": rate,

@@ -158,9 +158,13 @@ def _node_params(
     sim_time = plan_mode == "lockstep"
     params: dict[str, Any] = {
         "/**": {"mode": plan_mode},
-        "trajectory_generator": {"use_sim_time": sim_time},
+        # In lockstep the trajectory node and the controller are driven by /clock messages and
+        # state stamps, never by their ROS clock; use_sim_time would add one more /clock reader
+        # (rclpy's TimeSource) per node: ~30 % of the lockstep step rate. The recorder runs on
+        # sim time (bag log time = sim time, as rosbag2 does with use_sim_time).
+        "trajectory_generator": {"use_sim_time": False},
         # (the controller's ``mode`` is the core's dual|coarse_only: its loop mode is loop_mode)
-        "pcsmc_controller": {"use_sim_time": sim_time, "loop_mode": plan_mode},
+        "pcsmc_controller": {"use_sim_time": False, "loop_mode": plan_mode},
         "stage_simulator": {
             "duration_s": duration_s,
             "exit_when_done": True,
