@@ -155,3 +155,52 @@ def test_controller_sigkill_safe_stop_and_bumpless_restart(
         assert probe.diagnostics.get(node), f"no /diagnostics from {node}"
     for child in ("stage_simulator", "trajectory_generator", "pcsmc_controller"):
         assert sup[child].alive(), sup[child].log_tail()
+
+
+def test_fine_stage_at_its_stroke_limit_is_clipped_and_recovers(
+    loop_env: tuple[Supervisor, Probe, Path],
+) -> None:
+    """A 5 mm move with a fine stroke of 1 um: the fine stage runs into its stop during the move
+    (the end-point loop wants more fine motion than the stroke allows). The host removes the
+    fine input that pushes further into the stop, the observer estimate stays bounded (no wind-up:
+    it sees the applied, clipped input) and after the move the null motion brings the fine stage
+    back off the stop while the end point settles at the target."""
+    sup, probe, work = loop_env
+    stroke = 1e-6
+    _start_loop(
+        sup,
+        work,
+        ("perturbation.enabled:=false", f"fine_stroke_m:={stroke}"),
+        ("targets_m:=[0.0]",),
+    )
+    from std_msgs.msg import Float64
+
+    goal = probe.publisher(Float64, "goal")
+    probe.spin_until(lambda: len(probe.states) > 50, 60.0, "the running loop")
+    probe.spin_until(lambda: goal.get_subscription_count() >= 1, 10.0, "goal subscriber")  # type: ignore[attr-defined]
+    n0 = len(probe.states)
+    goal.publish(Float64(data=0.005))  # type: ignore[attr-defined]
+    probe.spin_for(2.0)
+    sup.check()
+    y2 = np.array([s[1][1] for s in probe.states[n0:]])
+    assert np.max(np.abs(y2)) >= stroke * (1 - 1e-9), "the fine stage never reached its stop"
+    at_stop = np.abs(y2) >= stroke * (1 - 1e-9)
+    assert np.count_nonzero(at_stop) >= 3
+    # the host clipped the inputs into the stop: while at the stop, u2 never pushes further in
+    eff = np.array(probe.efforts[n0:])
+    into = at_stop[1:] & (eff[1:, 1] * y2[:-1] > 0.0) & (np.abs(y2[:-1]) >= stroke * (1 - 1e-9))
+    assert not np.any(into), "a fine input into the stop reached the driver"
+    probe.spin_until(
+        lambda: int(probe.diag_values("/stage_simulator").get("clipped_into_stop", "0")) > 0,
+        5.0,
+        "clipped inputs on /diagnostics",
+    )
+    assert float(probe.diag_values("/stage_simulator")["stroke_use"]) >= 0.999
+    # the observer did not wind up: its fine estimate is bounded and back near the truth (0)
+    psi2 = np.array(probe.internal("psi_hat2"))
+    assert np.max(np.abs(psi2)) < 2.0, f"observer wound up: max |psi_hat2| {np.max(np.abs(psi2))}"
+    assert abs(psi2[-1]) < 0.02, psi2[-1]
+    # recovery: the null motion brought the fine stage off the stop; the end point is there
+    final = probe.states[-1][1]
+    assert abs(final[1]) < 0.5 * stroke, f"fine stage still at {final[1]} m"
+    assert abs(final[0] + final[1] - 0.005) < 2e-6, final
