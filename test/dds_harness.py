@@ -108,20 +108,27 @@ class Collector:
         self.ctx = rclpy.Context()
         rclpy.init(context=self.ctx, domain_id=domain)
         self.node = rclpy.create_node("test_collector", namespace=namespace, context=self.ctx)
-        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.experimental import EventsExecutor
 
-        self.executor = SingleThreadedExecutor(context=self.ctx)
+        self.executor = EventsExecutor(context=self.ctx)
         self.executor.add_node(self.node)
         qos = QoSProfile(
             history=HistoryPolicy.KEEP_LAST, depth=10000, reliability=ReliabilityPolicy.RELIABLE
         )
         self.states: dict[int, tuple[float, float, tuple[float, ...]]] = {}
         self.state_order: list[int] = []
+        self.velocities: dict[int, tuple[float, ...]] = {}
         self.refs: dict[int, tuple[float, float, float]] = {}
         self.commands: dict[int, tuple[float, float]] = {}
-        self.node.create_subscription(JointState, "joint_states", self._on_state, qos)
-        self.node.create_subscription(JointState, "reference", self._on_ref, qos)
-        self.node.create_subscription(Float64MultiArray, "command", self._on_cmd, qos)
+        self.subs = {
+            "joint_states": self.node.create_subscription(
+                JointState, "joint_states", self._on_state, qos
+            ),
+            "reference": self.node.create_subscription(JointState, "reference", self._on_ref, qos),
+            "command": self.node.create_subscription(
+                Float64MultiArray, "command", self._on_cmd, qos
+            ),
+        }
         self.goal_pub = self.node.create_publisher(Float64, "goal", 10)
 
     def _on_state(self, msg: Any) -> None:
@@ -129,6 +136,7 @@ class Collector:
         if s not in self.states:
             self.state_order.append(s)
         self.states[s] = (msg.position[0], msg.position[1], tuple(msg.effort))
+        self.velocities[s] = tuple(msg.velocity)
 
     def _on_ref(self, msg: Any) -> None:
         s = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
@@ -140,6 +148,12 @@ class Collector:
         s = command_stamp_ns(msg)
         if s is not None:
             self.commands[s] = (msg.data[0], msg.data[1])
+
+    def wait_matched(self, topics: tuple[str, ...], timeout: float = 30.0) -> bool:
+        """Spin until each subscription of ``topics`` has a matched publisher."""
+        return self.spin_until(
+            lambda: all(self.subs[t].get_publisher_count() >= 1 for t in topics), timeout
+        )
 
     def publish_goal(self, target: float) -> None:
         from std_msgs.msg import Float64

@@ -76,15 +76,24 @@ def steady_clock() -> Clock:
 
 
 def set_rt_priority(node: Node, priority: int) -> bool:
-    """``SCHED_FIFO`` at ``priority`` for this process where permitted; logs the outcome."""
+    """``SCHED_FIFO`` at ``priority`` for every thread of this process (the executor's and the
+    middleware's receive threads; threads created later inherit it) where permitted.
+
+    The kernel's real-time throttling (``sched_rt_runtime_us``, 95 % by default) still leaves
+    the other processes some CPU. Logs the outcome; returns True when applied.
+    """
     if priority <= 0:
         return False
     try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        param = os.sched_param(priority)
+        tids = [int(t) for t in os.listdir("/proc/self/task")] or [0]
+        for tid in tids:
+            with contextlib.suppress(ProcessLookupError):
+                os.sched_setscheduler(tid, os.SCHED_FIFO, param)
     except (PermissionError, OSError, AttributeError) as exc:
         node.get_logger().warning(f"rt_priority = {priority}: SCHED_FIFO not permitted ({exc})")
         return False
-    node.get_logger().info(f"running with SCHED_FIFO priority {priority}")
+    node.get_logger().info(f"running with SCHED_FIFO priority {priority} ({len(tids)} threads)")
     return True
 
 

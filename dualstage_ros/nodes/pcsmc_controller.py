@@ -10,10 +10,12 @@ Pairing (parameter ``loop_mode``; named so because ``mode`` is the core's ``dual
   stamp (whichever of the two arrives second triggers it). A state whose stamp was already
   answered re-publishes the cached command (the observer never steps twice); older stamps are
   ignored.
-- ``realtime``: every state is answered at once with the newest reference propagated to the
-  state's stamp (second order, ``r(t_s) = r + v dt + a dt^2 / 2``, ``v + a dt``, ``a``); before any
-  reference the command is zero. The applied input echoed in ``joint_states.effort`` is handed to
-  the observer, so a late command does not corrupt the perturbation estimate.
+- ``realtime``: every state is answered at once, with the reference sample of the same stamp
+  when there is one (the trajectory node publishes on the stage's sample grid, ahead of time),
+  else with the newest reference propagated to the state's stamp (second order:
+  ``r + v dt + a dt^2 / 2``, ``v + a dt``, ``a``); before any reference the command is zero.
+  The applied input echoed in ``joint_states.effort`` is handed to the observer, so a late
+  command does not corrupt the perturbation estimate.
 
 The first valid state calls ``controller.reset(y1, y2)``: the controller starts bumplessly from
 where the stage is (the trajectory generator's ``start_from_measured`` does the same for the
@@ -166,6 +168,7 @@ class PCSMCControllerNode(Node):
         self._ref: RefSample | None = None
         self.steps = 0
         self.republished = 0
+        self.propagated = 0  # realtime: states answered with a propagated reference
         self.refused: dict[str, int] = {}
         self._cmd = make_command()
         self._state_msg = make_internals(INTERNAL_LABELS)
@@ -268,13 +271,22 @@ class PCSMCControllerNode(Node):
             if self._refs:
                 self._refs = {k: r for k, r in self._refs.items() if k > stamp}
             return
-        r = self._ref
-        if r is None:
-            self._publish(0.0, 0.0, stamp, None)
-            return
-        dt = (stamp - self._ref_stamp) * 1e-9
-        acc = r.acceleration
-        ref = RefSample(r.position + (r.velocity + 0.5 * acc * dt) * dt, r.velocity + acc * dt, acc)
+        refs = self._refs
+        ref = refs.pop(stamp, None) if refs else None
+        if ref is None:  # no sample for this very time: propagate the newest one
+            r = self._ref
+            if r is None:
+                self._publish(0.0, 0.0, stamp, None)
+                return
+            dt = (stamp - self._ref_stamp) * 1e-9
+            acc = r.acceleration
+            ref = RefSample(
+                r.position + (r.velocity + 0.5 * acc * dt) * dt, r.velocity + acc * dt, acc
+            )
+            self.propagated += 1
+        if len(refs) > 8:
+            for k in [k for k in refs if k < stamp]:
+                del refs[k]
         applied = sample.applied
         if not (applied[0] == applied[0] and applied[1] == applied[1]):  # NaN: not reported
             applied = None
@@ -290,9 +302,15 @@ class PCSMCControllerNode(Node):
                 self.get_logger().warning(f"reference refused: {exc}")
             return
         if not self.lockstep:
+            # keep the samples by stamp (a state with that stamp uses its sample as is) and the
+            # newest one (propagated to a state stamp without a sample)
             if stamp >= self._ref_stamp:
                 self._ref_stamp = stamp
                 self._ref = ref
+            if stamp > self._answered:
+                self._refs[stamp] = ref
+                if len(self._refs) > 1000:
+                    del self._refs[min(self._refs)]
             return
         if stamp <= self._answered:
             return

@@ -92,6 +92,7 @@ class StageHostConfig:
     exit_when_done: bool
     autostart: bool
     wait_for_recorder: bool
+    wait_for_peers: bool
     rt_priority: int
     safety: SafetyConfig
     driver_params: Mapping[str, Any]
@@ -169,6 +170,12 @@ def host_specs() -> dict[str, ParamSpec]:
         False,
         "lockstep: before step 0 also wait for a second joint_states subscriber (the recorder)",
     )
+    specs["wait_for_peers"] = node_spec(
+        "wait_for_peers",
+        True,
+        "realtime: start ticking only once a controller and a trajectory node are present "
+        "(lockstep always waits)",
+    )
     specs.update(flat_specs(SafetyConfig))
     return specs
 
@@ -208,6 +215,7 @@ class StageSimulator(LifecycleNode):
                 bool(v["exit_when_done"]),
                 bool(v["autostart"]),
                 bool(v["wait_for_recorder"]),
+                bool(v["wait_for_peers"]),
                 int(v["rt_priority"]),
                 safety,
                 {k: v[k] for k in dnames},
@@ -253,6 +261,9 @@ class StageSimulator(LifecycleNode):
         self.stale_commands = 0
         self.refused: dict[str, int] = {}
         self.misses = 0
+        self.overruns = 0
+        self._idle = 0
+        self._ready_checks = 0
         self.ticks = 0
         self.latency = LatencyHistogram()
         self.stats = LoopStats()
@@ -305,10 +316,8 @@ class StageSimulator(LifecycleNode):
         clk = steady_clock()
         if self.lockstep:
             self._timers.append(self.create_timer(0.005, self._wait_for_peers, clock=clk))
-        else:
-            self._timers.append(
-                self.create_timer(self.cfg.period_ns * 1e-9, self._on_tick, clock=clk)
-            )
+        else:  # the tick timer runs from now on; it idles until the peers are there
+            self._start_realtime()
         self.get_logger().info("activated")
         return TransitionCallbackReturn.SUCCESS
 
@@ -365,21 +374,40 @@ class StageSimulator(LifecycleNode):
 
     # -- lockstep -------------------------------------------------------------------------
     def peers_ready(self) -> bool:
-        """Controller, trajectory (and recorder) present on the contract topics."""
-        need = 2 if self.cfg.wait_for_recorder else 1
+        """Controller, trajectory (and recorder) matched on the contract topics.
+
+        ``joint_states`` readers: the controller, in realtime also the trajectory node (it takes
+        its time origin from the first state), and the recorder with ``wait_for_recorder``;
+        ``command``: a matched writer; ``reference``: a writer in the graph; lockstep: a
+        ``/clock`` reader (the trajectory node). With ``wait_for_recorder`` also a second reader
+        of ``reference`` and of ``command`` in the graph (the recorder records them too).
+        """
+        rec = self.cfg.wait_for_recorder
+        need = 1 + (0 if self.lockstep else 1) + (1 if rec else 0)
+        if self.lockstep and self._pub_clock.get_subscription_count() < 1:
+            return False
+        if rec and (
+            self.count_subscribers("reference") < 2 or self.count_subscribers("command") < 2
+        ):
+            return False
         return (
             self._pub_js.get_subscription_count() >= need
-            and self._pub_clock.get_subscription_count() >= 1
-            and self.count_publishers("command") >= 1
+            and self._sub_cmd.get_publisher_count() >= 1
             and self.count_publishers("reference") >= 1
         )
 
     def _wait_for_peers(self) -> None:
-        if self._started or not self.active or not self.peers_ready():
+        if self._started or not self.active:
+            return
+        # ready on 4 consecutive checks (20 ms): the graph is seen a little before every
+        # writer/reader pair has matched
+        self._ready_checks = self._ready_checks + 1 if self.peers_ready() else 0
+        if self._ready_checks < 4:
             return
         self._started = True
         for t in self._timers:
             self.destroy_timer(t)
+        self._timers = []
         clk = steady_clock()
         period = min(self.cfg.lockstep_timeout_s, 0.1)
         self._timers = [self.create_timer(period, self._check_timeout, clock=clk)]
@@ -480,10 +508,24 @@ class StageSimulator(LifecycleNode):
             self.get_logger().warning(f"command refused ({reason}), x{n}: holding zero input")
 
     # -- realtime ---------------------------------------------------------------------------
+    def _start_realtime(self) -> None:
+        self._wall0 = time.monotonic_ns()
+        self._epoch0 = time.time_ns()
+        self._rt_k = 0  # periods integrated (simulated drivers)
+        self._timers.append(
+            self.create_timer(self.cfg.period_ns * 1e-9, self._on_tick, clock=steady_clock())
+        )
+
     def _on_tick(self) -> None:
         drv = self.driver
         if drv is None or not self.active:
             return
+        if not self._started:
+            self._idle += 1
+            if self.cfg.wait_for_peers and (self._idle % 5 or not self.peers_ready()):
+                return
+            self._started = True
+            self.get_logger().info("peers matched: starting the realtime loop")
         now = time.monotonic_ns()
         self.ticks += 1
         self.stats.tick(now)
@@ -491,23 +533,37 @@ class StageSimulator(LifecycleNode):
             self.misses += 1
             self.stats.miss()
         expired = self._watchdog.expired(now) and self._pub_stamp >= 0
+        pns = self.cfg.period_ns
         if drv.simulated:
             u1, u2 = (0.0, 0.0) if expired or self.estop.active else self._u
             if u2 != 0.0 and self._stroke is not None:
                 u2 = self._clip_fine(u2)
-            drv.write(u1, u2)
-            drv.advance(self.cfg.period_ns)
+            # simulated time follows the wall clock: a late tick integrates every period that
+            # has passed (input held, as hardware would), each skipped period is an overrun
+            if self._pub_stamp < 0:  # first tick: publish sample 0, time starts now
+                self._wall0 = now
+                self._epoch0 = time.time_ns()
+            else:
+                n = (now - self._wall0 + pns // 2) // pns - self._rt_k
+                n = 1 if n < 1 else min(n, 1000)
+                if n > 1:
+                    self.overruns += n - 1
+                drv.write(u1, u2)
+                for _ in range(n):
+                    drv.advance(pns)
+                self._rt_k += n
         elif expired:
             drv.stop()
         sample = drv.read()
         self._sample = sample
-        stamp = time.time_ns() if drv.simulated else sample.stamp_ns
+        # the sample time on the wall clock (epoch), as a hardware driver stamps it
+        stamp = self._epoch0 + self._rt_k * pns if drv.simulated else sample.stamp_ns
         fill_joint_states(self._js, sample, stamp)
         self._sent_mono = time.monotonic_ns()
         self._pub_js.publish(self._js)
         self._pub_stamp = stamp
         self._account(sample)
-        if self._last_k >= 0 and self.ticks > self._last_k:
+        if self._last_k >= 0 and (self._rt_k if drv.simulated else self.ticks) >= self._last_k:
             self._finish()
 
     # -- end --------------------------------------------------------------------------------
@@ -520,6 +576,7 @@ class StageSimulator(LifecycleNode):
             "ticks": float(self.ticks),
             "deadline_misses": float(self.misses),
             "deadline_miss_fraction": self.misses / self.ticks if self.ticks else 0.0,
+            "overruns": float(self.overruns),
             "latency_p50_ms": self.latency.percentile_ms(0.5),
             "latency_p99_ms": self.latency.percentile_ms(0.99),
             "latency_max_ms": self.latency.max_ns * 1e-6,

@@ -164,9 +164,13 @@ class TrajectoryGenerator(Node):
         """Current time on the reference's axis [s]."""
         if self.lockstep:
             return (self._last_stamp or 0) * 1e-9
-        if self._t0_ns is None:
+        t0 = self._t0_ns
+        if t0 is None:
             return 0.0
-        return (time.time_ns() - self._t0_ns) * 1e-9
+        last = self._last_stamp
+        if last is not None and last > t0:  # the newest sample published (ahead of now)
+            return (last - t0) * 1e-9
+        return (time.time_ns() - t0) * 1e-9
 
     # -- callbacks ----------------------------------------------------------------------------
     def _on_clock(self, msg: Clock) -> None:
@@ -211,9 +215,18 @@ class TrajectoryGenerator(Node):
         if gen is None:
             return
         t0 = self._t0_ns
-        t = 0.0 if t0 is None else (now - t0) * 1e-9
-        fill_reference(self._msg, now, gen.sample(t if t > 0.0 else 0.0))
-        self._last_stamp = now
+        if t0 is None:  # the stage has not started: rest at the start position
+            stamp = now
+            fill_reference(self._msg, stamp, gen.sample(0.0))
+        else:
+            # the sample for the next time of the stage's grid t0 + k * period that is at least
+            # half a period ahead: it reaches the controller before the state of that time,
+            # which then uses it as is (no propagation), as in lockstep
+            pns = self.cfg.period_ns
+            k = (now - t0 + pns // 2) // pns + 1
+            stamp = t0 + k * pns
+            fill_reference(self._msg, stamp, gen.sample(k * pns * 1e-9))
+        self._last_stamp = stamp
         self._pub.publish(self._msg)
         self.published += 1
 
