@@ -8,7 +8,8 @@ With ``clock: true`` the player publishes ``/clock`` = the bag time of each mess
 it (so nodes on ``use_sim_time`` run on the recorded time) and does not replay a recorded
 ``/clock``. ``topics`` selects topics, ``remap`` renames them (``A:=B``), ``start_offset_s`` skips
 the first seconds, ``loop`` repeats, ``wait_for_subscribers_s`` first waits until every publisher
-has a subscriber (or that much time passed).
+has a subscriber (or that much time passed), then ``MATCH_SETTLE_S`` more so that the readers'
+side of the matching is complete too.
 """
 
 from __future__ import annotations
@@ -28,7 +29,10 @@ from ..bag.reader import BagMessage, bag_info, iter_messages
 from ..core.errors import ConfigurationError, DualStageError
 from ..params import ParameterGuard, node_spec
 
-__all__ = ["BagPlayer", "main", "parse_remaps"]
+__all__ = ["MATCH_SETTLE_S", "BagPlayer", "main", "parse_remaps"]
+
+#: after every publisher has matched a subscriber, wait this long before the first message [s]
+MATCH_SETTLE_S = 0.3
 
 _SPECS = {
     s.name: s
@@ -46,6 +50,13 @@ _SPECS = {
             lo=0.0,
         ),
         node_spec("delay_s", 0.0, "wait this long before playing", unit="s", lo=0.0),
+        node_spec(
+            "rt_priority",
+            0,
+            "SCHED_FIFO priority of the publishing thread where permitted (0 = off)",
+            lo=0,
+            hi=99,
+        ),
     )
 }
 
@@ -114,6 +125,10 @@ class BagPlayer(Node):
         self.offset_ns = int(float(v["start_offset_s"]) * 1e9)
         self.wait_s = float(v["wait_for_subscribers_s"])
         self.delay_s = float(v["delay_s"])
+        if int(v["rt_priority"]) > 0:
+            from ._common import set_rt_priority
+
+            set_rt_priority(self, int(v["rt_priority"]))
         topics = [t for t in self.get_parameter("topics").value if t]
         remaps = parse_remaps([r for r in self.get_parameter("remap").value if r])
         info = bag_info(bag)
@@ -160,6 +175,11 @@ class BagPlayer(Node):
         deadline = time.monotonic() + self.wait_s
         while ok() and time.monotonic() < deadline:
             if all(p.get_subscription_count() > 0 for p in pubs):
+                # the writers see the readers; give the readers the same time to see the
+                # writers, else the first samples arrive late by a reliable repair
+                end = time.monotonic() + MATCH_SETTLE_S
+                while ok() and time.monotonic() < end:
+                    executor.spin_once(timeout_sec=0.02)
                 return True
             executor.spin_once(timeout_sec=0.02)
         return all(p.get_subscription_count() > 0 for p in pubs)
