@@ -116,7 +116,8 @@ def fill_joint_states(msg: JointState, sample: StageSample, stamp_ns: int | None
             msg.velocity = array("d")
     else:
         if len(v) != 2:
-            v = msg.velocity = array("d", (0.0, 0.0))
+            msg.velocity = array("d", (0.0, 0.0))
+            v = msg.velocity  # the setter may store a copy
         v[0], v[1] = vel
     e = msg.effort
     e[0], e[1] = sample.applied

@@ -22,7 +22,6 @@ converted, at start-up and at run time.
 from __future__ import annotations
 
 import math
-import sys
 from collections.abc import Callable, Mapping
 from typing import Any, Generic, TypeVar
 
@@ -55,8 +54,6 @@ _TYPES = {
     "str": ParameterType.PARAMETER_STRING,
     "float_array": ParameterType.PARAMETER_DOUBLE_ARRAY,
 }
-_BIG = sys.float_info.max
-_BIG_INT = 2**63 - 1
 
 
 def node_spec(
@@ -91,22 +88,17 @@ def descriptor_for(spec: ParamSpec, read_only: bool = False) -> ParameterDescrip
     desc.description = f"{spec.description}{unit}"
     desc.additional_constraints = f"allowed: {spec.range_text()}"
     desc.read_only = read_only
-    if spec.lo is not None or spec.hi is not None:
+    # FloatingPointRange / IntegerRange are closed two-sided intervals: declared when the spec
+    # has both bounds (open ends and one-sided bounds are enforced by the spec check, whose
+    # refusal names the parameter and the exact range)
+    if spec.lo is not None and spec.hi is not None:
         if spec.type == "float":
             desc.floating_point_range = [
-                FloatingPointRange(
-                    from_value=-_BIG if spec.lo is None else float(spec.lo),
-                    to_value=_BIG if spec.hi is None else float(spec.hi),
-                    step=0.0,
-                )
+                FloatingPointRange(from_value=float(spec.lo), to_value=float(spec.hi), step=0.0)
             ]
         elif spec.type == "int":
             desc.integer_range = [
-                IntegerRange(
-                    from_value=-_BIG_INT if spec.lo is None else math.ceil(spec.lo),
-                    to_value=_BIG_INT if spec.hi is None else math.floor(spec.hi),
-                    step=0,
-                )
+                IntegerRange(from_value=math.ceil(spec.lo), to_value=math.floor(spec.hi), step=0)
             ]
     return desc
 
