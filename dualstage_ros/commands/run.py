@@ -670,7 +670,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         with handle_termination_signals():
             stats = execute(plan, args.domain_id, args.timeout, args.quiet)
-    except ChildFailedError as exc:
+    except DualStageError as exc:  # a child died, time-out, lifecycle refusal; all stopped
         print(f"{prefix}: error: {exc}", file=sys.stderr)
         print(f"{prefix}: logs in {plan.out_dir / 'logs'}", file=sys.stderr)
         return 1
@@ -702,13 +702,16 @@ def _print_stats(stats: dict[str, Any]) -> None:
         v = stats.get(key)
         return "n/a" if v is None else format(v, fmt)
 
-    print(f"  {'steps per second (wall)':<30s} {g('steps_per_s', '.0f'):>12s} /s")
     if stats.get("mode") == "realtime":
+        print(f"  {'loop rate achieved':<30s} {g('achieved_hz', '.1f'):>12s} Hz")
         miss = stats.get("deadline_miss_fraction")
-        print(f"  {'deadline misses':<30s} {'n/a' if miss is None else f'{100 * miss:.3f}':>12s} %")
+        miss_text = "n/a" if miss is None else f"{100 * miss:.3f}"
+        print(f"  {'deadline misses':<30s} {miss_text:>12s} %")
         print(
             f"  {'latency p50 / p99':<30s} {g('latency_p50_ms', '.3f'):>12s} / "
             f"{g('latency_p99_ms', '.3f')} ms"
         )
+    else:
+        print(f"  {'steps per second (wall)':<30s} {g('steps_per_s', '.0f'):>12s} /s")
     cpu = ", ".join(f"{k} {v:.0f}%" for k, v in stats.get("cpu_percent", {}).items())
     print(f"  {'CPU per process':<30s} {cpu}")
