@@ -1,6 +1,7 @@
 """Player options, late topic discovery and parameter validation over real DDS.
 
-- ``all:=true`` recorder started before any publisher discovers the topics as they appear;
+- ``dualstage bag record --all`` started before any publisher discovers the topics as they
+  appear;
 - ``bag_player`` with ``rate``, ``topics``, ``remap``, ``start_offset_s`` and ``clock``:
   only the chosen topic, renamed, from the offset on, twice as fast, with ``/clock`` = bag time;
 - bad recorder parameters are refused at start-up with a reason naming the parameter.
@@ -29,8 +30,26 @@ def test_all_topics_discovered_late_and_player_options(
 ) -> None:
     procs = procs_factory(42)
     bag_a = procs.tmp / "all_topics"
-    # recorder first, with no knowledge of the types: the topics appear later
-    rec = _recorder(procs, "recorder_all", bag_a, "all:=true", "discovery_period_s:=0.05")
+    # recorder first (`dualstage bag record --all`, i.e. bag.record()), with no knowledge of the
+    # types: the topics appear later
+    ready = procs.tmp / "recorder_all.ready"
+    rec = procs.start(
+        "recorder_all",
+        "-m",
+        "dualstage_ros.cli",
+        "bag",
+        "record",
+        str(bag_a),
+        "--all",
+        "--discovery-period",
+        "0.05",
+        "--ready-file",
+        str(ready),
+    )
+    deadline = time.monotonic() + 30
+    while not ready.exists():
+        assert rec.poll() is None and time.monotonic() < deadline, procs.log("recorder_all")
+        time.sleep(0.05)
     published = _publish(procs, 500.0, 1000)  # 2 s, 3 topics
     assert _stop(rec) == 0, procs.log("recorder_all")
     info = bag_info(bag_a)

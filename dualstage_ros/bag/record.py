@@ -29,6 +29,7 @@ def record(
     config_yaml_path: str | Path | None = None,
     use_sim_time: bool = False,
     ready_file: str | Path | None = None,
+    discovery_period_s: float = 0.1,
     namespace: str = "",
     stop: Callable[[], bool] | None = None,
 ) -> Path:
@@ -55,6 +56,7 @@ def record(
         Parameter("config_yaml_path", value=str(config_yaml_path or "")),
         Parameter("ready_file", value=str(ready_file or "")),
         Parameter("use_sim_time", value=bool(use_sim_time)),
+        Parameter("discovery_period_s", value=float(discovery_period_s)),
     ]
     if topics is not None:
         overrides.append(Parameter("topics", value=[str(t) for t in topics]))

@@ -72,6 +72,10 @@ def register(subparsers: Any) -> None:
     )
     rec.add_argument("--use-sim-time", action="store_true", help="log time from /clock")
     rec.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID (default: the environment's)")
+    rec.add_argument("--ready-file", metavar="FILE", help="written (bag path) once subscribed")
+    rec.add_argument(
+        "--discovery-period", type=float, default=0.1, metavar="S", help="graph poll period"
+    )
     rec.set_defaults(func=run_record)
 
     recov = sub.add_parser("recover", help="rebuild summary and metadata.yaml after a crash")
@@ -170,6 +174,8 @@ def run_record(args: argparse.Namespace) -> int:
         max_bag_size=args.max_bag_size,
         max_bag_duration_s=args.max_bag_duration,
         use_sim_time=args.use_sim_time,
+        ready_file=args.ready_file,
+        discovery_period_s=args.discovery_period,
     )
     print(f"wrote {path}", file=sys.stderr)
     return 0
