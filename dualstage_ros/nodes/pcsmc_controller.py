@@ -91,7 +91,8 @@ def _specs() -> dict[str, Any]:
     specs["loop_mode"] = node_spec(
         "loop_mode",
         "lockstep",
-        "lockstep: pair state and reference by stamp; realtime: newest reference propagated",
+        "lockstep: pair state and reference by stamp; realtime: answer every state at once "
+        "(reference of the same stamp, else the newest one propagated)",
         choices=MODES,
     )
     specs.update(prefixed_specs(ControllerConfig))

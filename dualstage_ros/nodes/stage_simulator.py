@@ -168,7 +168,8 @@ def host_specs() -> dict[str, ParamSpec]:
     specs["wait_for_recorder"] = node_spec(
         "wait_for_recorder",
         False,
-        "lockstep: before step 0 also wait for a second joint_states subscriber (the recorder)",
+        "before the first step also wait for the recorder (one more reader of joint_states, "
+        "reference and command)",
     )
     specs["wait_for_peers"] = node_spec(
         "wait_for_peers",
