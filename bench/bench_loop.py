@@ -416,6 +416,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     p.add_argument("--domain-id", type=int, default=None)
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
+    p.add_argument("--json-out", metavar="FILE", help="also write the results as JSON to FILE")
     args = p.parse_args(argv)
 
     if args.role == "stage":
@@ -470,6 +471,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 results["realtime"] = rows
         finally:
             lease.release()
+    if args.json_out:
+        Path(args.json_out).write_text(json.dumps(results, indent=2) + "\n")
     if args.json:
         print(json.dumps(results, indent=2))
     else:
