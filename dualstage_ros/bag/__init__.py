@@ -10,12 +10,14 @@ from typing import TYPE_CHECKING, Any
 
 from .format import qos_profile
 from .reader import (
+    BagContents,
     BagInfo,
     BagMessage,
     TopicInfo,
     bag_files,
     bag_info,
     iter_messages,
+    read_bag,
     read_config_yaml,
 )
 from .recover import recover, recover_report
@@ -27,6 +29,7 @@ if TYPE_CHECKING:
 __all__ = [
     "CONFIG_METADATA_KEY",
     "CONFIG_METADATA_NAME",
+    "BagContents",
     "BagInfo",
     "BagMessage",
     "BagWriter",
@@ -36,6 +39,7 @@ __all__ = [
     "iter_messages",
     "load_run",
     "qos_profile",
+    "read_bag",
     "read_config_yaml",
     "record",
     "recover",

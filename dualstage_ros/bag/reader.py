@@ -9,7 +9,7 @@ order per file (stable: equal log times keep their arrival order), files in bag 
 from __future__ import annotations
 
 import re
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -23,6 +23,7 @@ from .format import parse_qos_profiles
 from .writer import CONFIG_METADATA_KEY, CONFIG_METADATA_NAME
 
 __all__ = [
+    "BagContents",
     "BagInfo",
     "BagMessage",
     "FileScan",
@@ -30,6 +31,7 @@ __all__ = [
     "bag_files",
     "bag_info",
     "iter_messages",
+    "read_bag",
     "read_config_yaml",
     "scan_file",
 ]
@@ -264,6 +266,44 @@ def iter_messages(
             found = keep.get(cid)
             if found is not None:
                 yield BagMessage(found[0], found[1], log_t, pub_t, data)
+
+
+@dataclass
+class BagContents:
+    """One linear read of a whole bag: messages (log-time order per file), types, config."""
+
+    messages: list[BagMessage]
+    topic_types: dict[str, str]
+    config_yaml: str | None
+
+
+def read_bag(
+    path: str | Path, select: Callable[[dict[str, str]], Iterable[str]] | None = None
+) -> BagContents:
+    """Read the bag at ``path`` once; ``select(topic_types)`` picks the topics to keep."""
+    scans = [scan_file(f) for f in bag_files(path)]
+    types: dict[str, str] = {}
+    config: str | None = None
+    for scan in scans:
+        for cid in sorted(scan.channels):
+            name, tp = _topic_type(scan, cid)
+            types.setdefault(name, tp)
+        for md in scan.metadata:
+            if config is None and md.name == CONFIG_METADATA_NAME:
+                config = md.metadata.get(CONFIG_METADATA_KEY)
+    keep_names = set(types) if select is None else set(select(types))
+    messages: list[BagMessage] = []
+    for scan in scans:
+        keep = {
+            cid: _topic_type(scan, cid)
+            for cid in scan.channels
+            if scan.channels[cid].topic in keep_names
+        }
+        for cid, log_t, pub_t, _seq, data in sorted(scan.messages, key=lambda r: r[1]):
+            tt = keep.get(cid)
+            if tt is not None:
+                messages.append(BagMessage(tt[0], tt[1], log_t, pub_t, data))
+    return BagContents(messages, types, config)
 
 
 def read_config_yaml(path: str | Path) -> str | None:

@@ -33,7 +33,7 @@ import yaml
 from ..core.errors import InputError
 from ..core.metrics import RunData
 from .cdr import decode_float64_multi_array, decode_joint_state
-from .reader import BagMessage, bag_info, iter_messages, read_config_yaml
+from .reader import BagMessage, read_bag
 
 __all__ = ["CONTRACT_TOPICS", "config_info", "load_run", "resolve_contract_topics"]
 
@@ -93,15 +93,20 @@ def config_info(config_yaml: str | None) -> dict[str, float]:
 
 def load_run(path: str | Path) -> RunData:
     """The run recorded in the bag at ``path`` (directory or ``.mcap``) as RunData."""
-    info_bag = bag_info(path)
-    topics = resolve_contract_topics(info_bag.topics)
+    topics: dict[str, str] = {}
+
+    def select(types: dict[str, str]) -> list[str]:
+        topics.update(resolve_contract_topics(types))
+        return list(topics.values())
+
+    contents = read_bag(path, select)
     if "joint_states" not in topics or "reference" not in topics:
         raise InputError(
             f"bag {str(path)!r}: expected the contract topics joint_states and reference, "
-            f"found {sorted(info_bag.topics)}"
+            f"found {sorted(contents.topic_types)}"
         )
     by_name = {v: k for k, v in topics.items()}
-    msgs: list[BagMessage] = list(iter_messages(path, topics=list(by_name)))
+    msgs: list[BagMessage] = contents.messages
     states: list[tuple[int, float, float, int]] = []  # stamp, y1, y2, order
     refs: dict[int, tuple[float, float, float]] = {}
     answers: list[tuple[int, str, np.ndarray, int | None]] = []  # order, kind, data, stamp
@@ -187,7 +192,7 @@ def load_run(path: str | Path) -> RunData:
             internals[k] = internals[k - 1]
     if internals is not None:
         internals = np.nan_to_num(internals, nan=0.0)
-    info = config_info(read_config_yaml(path))
+    info = config_info(contents.config_yaml)
     info["samples_with_command"] = float(have_u.sum())
     return RunData(
         t=stamps.astype(np.float64) * 1e-9,
