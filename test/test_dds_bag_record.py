@@ -206,6 +206,8 @@ def test_record_play_record_gives_same_payloads_and_timing(procs_factory: type[P
     rec_a = _recorder(procs, "recorder_a", bag_a)
     _publish(procs, rate, 600, "--state")
     assert _stop(rec_a) == 0, procs.log("recorder_a")
+    assert bag_info(bag_a).complete  # SIGINT finalized the bag
+    assert (bag_a / "metadata.yaml").is_file()
 
     procs2 = procs_factory(46)
     bag_b = procs.tmp / "bag_b"
