@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import yaml
+import yaml  # type: ignore[import-untyped]
 
 __all__ = [
     "INFINITE_DURATION",
@@ -44,7 +44,7 @@ METADATA_VERSION = 9
 INFINITE_DURATION = {"sec": 9223372036, "nsec": 854775807}
 
 
-class _NoAliasDumper(yaml.SafeDumper):
+class _NoAliasDumper(yaml.SafeDumper):  # type: ignore[misc]
     """Safe dumper that never writes anchors/aliases (yaml-cpp style output)."""
 
     def ignore_aliases(self, data: Any) -> bool:
