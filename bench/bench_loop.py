@@ -411,8 +411,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument(
         "--only",
         nargs="+",
-        choices=("bare", "lockstep", "realtime"),
-        default=["bare", "lockstep", "realtime"],
+        choices=("bare", "lockstep", "realtime", "bag"),
+        default=["bare", "lockstep", "realtime", "bag"],
     )
     p.add_argument("--domain-id", type=int, default=None)
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
@@ -469,6 +469,12 @@ def main(argv: Sequence[str] | None = None) -> int:
                             }
                         )
                 results["realtime"] = rows
+            if "bag" in args.only:  # recorder throughput / drops: bench/bench_bag.py
+                from bench_bag import run_bench
+
+                results["bag"] = run_bench(
+                    min(args.seconds, 10.0), tuple(sorted(set(args.rates))), lease.domain_id
+                )
         finally:
             lease.release()
     if args.json_out:
@@ -477,6 +483,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(json.dumps(results, indent=2))
     else:
         print_table(results)
+        if "bag" in results:
+            from bench_bag import format_results
+
+            print("\n" + format_results(results["bag"]))
     return 0
 
 
