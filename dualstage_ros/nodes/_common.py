@@ -11,6 +11,7 @@ configuration never starts moving. ``destroy_node`` and ``rclpy.try_shutdown`` a
 from __future__ import annotations
 
 import contextlib
+import gc
 import os
 import sys
 import time
@@ -115,6 +116,10 @@ def run_nodes(
         executor: Any = EventsExecutor()
         for n in nodes:
             executor.add_node(n)
+        # start-up objects (modules, nodes, preallocated messages) to the permanent generation:
+        # the cyclic collector then only walks the little the loop allocates (shorter pauses)
+        gc.collect()
+        gc.freeze()
         spin_once = executor.spin_once
         ok = rclpy.ok
         while ok() and not (done is not None and done()):
