@@ -219,3 +219,31 @@ def test_signal_to_launcher_stops_every_child(
     assert "deactivated: output zeroed" in stage_log, stage_log[-2000:]
     # the recorder finalized the bag on SIGINT
     assert (tmp_path / "run" / "bag" / "metadata.yaml").is_file()
+
+
+def test_realtime_run_completes_with_loop_statistics(tmp_path: Path) -> None:
+    """Realtime at 500 Hz (gains stable there, docs/controller.md) end to end: exit 0, the
+    metrics keys of `dualstage simulate`, the stage's loop statistics in stats.json."""
+    import dataclasses
+
+    from dualstage_ros.config import dump_yaml, load_sim_config
+    from dualstage_ros.core.spec import replace_flat
+
+    cfg = load_sim_config(None)
+    ctrl = replace_flat(
+        cfg.controller, {"lambda_end": 250.0, "p_end": 250.0, "observer.q_cutoff_hz": 50.0}
+    )
+    config = tmp_path / "config_500.yaml"
+    config.write_text(dump_yaml(dataclasses.replace(cfg, control_rate_hz=500.0, controller=ctrl)))
+    ros, _ = _run_json(
+        tmp_path, 55, "--mode", "realtime", "--config", str(config), "--duration", "1.0"
+    )
+    assert set(ros) == set(_simulate_json())
+    stats = json.loads((tmp_path / "run" / "stats.json").read_text())
+    assert stats["mode"] == "realtime" and stats["control_rate_hz"] == 500.0
+    # the stage ticked for about the whole second (overrun ticks of a loaded machine are
+    # skipped by the stage's timer, so a few may be missing)
+    assert stats["stage_summary"]["ticks"] >= 450
+    assert 0.0 <= stats["deadline_miss_fraction"] <= 1.0
+    assert stats["latency_p50_ms"] is not None and stats["latency_p50_ms"] > 0.0
+    assert ros["samples"] >= 0.9 * stats["stage_summary"]["ticks"]
