@@ -204,10 +204,13 @@ class BagRecorder(Node):
         # The subscriptions live on a helper node that no executor spins: spin_recorder() takes
         # their messages in batches with MessageInfo (EventsExecutor cannot deliver MessageInfo
         # for raw subscriptions) and orders each batch by reception time.
+        # Its names are already resolved (remapped) by this node, so it takes no global
+        # arguments (a global ``__node:=`` remap would otherwise rename it to this node's name).
         self._sub_node = rclpy.create_node(
-            node_name + "_subscriptions",
+            self.get_name() + "_subscriptions",
             namespace=self.get_namespace(),
             context=self.context,
+            use_global_arguments=False,
             start_parameter_services=False,
             enable_rosout=False,
         )
