@@ -49,23 +49,21 @@ CONFIG = ROOT / "config" / "dualstage.yaml"
 NODES = ("stage_simulator", "pcsmc_controller", "trajectory_generator")
 
 
-def node_argv(node: str, rate: float, extra: list[str]) -> list[str]:
-    """Command line of one node in realtime mode at ``rate`` Hz with the package YAML."""
+def node_argv(node: str, rate: float, work: Path) -> list[str]:
+    """Command line of one node in realtime mode at ``rate`` Hz: the package YAML plus an
+    override YAML under the node's name (``-p`` would lose against the YAML's node section)."""
+    import yaml
+
     mode = "loop_mode" if node == "pcsmc_controller" else "mode"
-    args = [
-        "--ros-args",
-        "--params-file",
-        str(CONFIG),
-        "-p",
-        f"control_rate_hz:={float(rate)}",
-        "-p",
-        f"{mode}:=realtime",
-    ]
+    values: dict[str, Any] = {"control_rate_hz": float(rate), mode: "realtime"}
     if node == "stage_simulator":
-        args += ["-p", "duration_s:=0.0", "-p", "autostart:=true"]
+        values.update({"duration_s": 0.0, "autostart": True})
     if node == "trajectory_generator":
-        args += ["-p", "targets_m:=[0.0]"]
-    return python_module_argv(f"dualstage_ros.nodes.{node}", *args, *extra)
+        values.update({"targets_m": [0.0]})
+    override = work / f"{node}.soak.yaml"
+    override.write_text(yaml.safe_dump({node: {"ros__parameters": values}}))
+    args = ["--ros-args", "--params-file", str(CONFIG), "--params-file", str(override)]
+    return python_module_argv(f"dualstage_ros.nodes.{node}", *args)
 
 
 def _slope_per_min(ts: list[float], ys: list[float]) -> float:
@@ -103,7 +101,7 @@ def soak(args: argparse.Namespace) -> dict[str, Any]:
     result: dict[str, Any] = {}
     with Supervisor(log_dir, env=env) as sup:
         for node in NODES:
-            sup.start(node, node_argv(node, args.rate, []))
+            sup.start(node, node_argv(node, args.rate, log_dir))
         procs = {n: psutil.Process(sup[n].pid) for n in NODES}
         rclpy.init(domain_id=lease.domain_id)
         probe = rclpy.create_node("soak_probe")

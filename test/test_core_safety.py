@@ -156,12 +156,25 @@ def test_sample_counter_counts_losses_and_reordering() -> None:
     assert c.update(period) == 0
     assert c.update(4 * period) == 2  # samples 2 and 3 lost
     assert c.update(5 * period + period // 3) == 0  # jitter below half a period
-    assert c.update(3 * period) == 0  # late sample
+    assert c.update(3 * period) == 0  # late sample: out of order, not counted as received
     assert c.update(7 * period) == 1
-    assert (c.received, c.lost, c.out_of_order) == (6, 3, 1)
-    assert c.loss_fraction == pytest.approx(3 / 9)
+    assert (c.received, c.lost, c.out_of_order) == (5, 3, 1)
+    assert c.loss_fraction == pytest.approx(3 / 8)
     with pytest.raises(ConfigurationError, match="period_ns"):
         SampleCounter(0)
+
+
+def test_sample_counter_is_not_fooled_by_jitter() -> None:
+    """Late samples followed by early ones (grid jitter below half a period) lose nothing; a
+    real gap in a jittery stream is still counted exactly."""
+    period = 1_000_000
+    c = SampleCounter(period)
+    jitter = [0, 450_000, -400_000, 300_000, 0, 420_000, -450_000, 100_000]
+    for k in range(80):
+        if 40 <= k < 43:
+            continue  # three samples missing
+        c.update(k * period + jitter[k % len(jitter)])
+    assert (c.lost, c.received, c.out_of_order) == (3, 77, 0)
 
 
 def test_clip_into_stop() -> None:

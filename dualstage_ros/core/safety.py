@@ -225,12 +225,13 @@ class EStopLatch:
 
 
 class SampleCounter:
-    """Counts received, lost and out-of-order periodic samples from their stamps.
+    """Counts received, missing and out-of-order periodic samples from their stamps.
 
-    A sample whose stamp is ``n`` periods after the previous one means ``n - 1`` samples were lost
-    (best-effort QoS, queue overflow, a dropped publisher); rounding to whole periods tolerates
-    stamp jitter below half a period. A stamp not after the previous one counts as out of order
-    and does not move the reference stamp.
+    The stream is expected on a grid of ``period_ns``: from the first and the newest stamp,
+    ``round((newest - first) / period) + 1`` samples should have arrived; the shortfall of the
+    in-order samples received is the number missing (lost to best-effort QoS, queue overflow, a
+    stalled publisher). Being computed from the span, it is not fooled by stamp jitter (a late
+    sample followed by an early one). A stamp not after the newest one counts as out of order.
     """
 
     def __init__(self, period_ns: int) -> None:
@@ -239,25 +240,28 @@ class SampleCounter:
                 f"sample counter period_ns = {period_ns!r}: expected an integer > 0 [ns]"
             )
         self.period_ns = period_ns
-        self.received = 0
+        self.received = 0  # in order
         self.lost = 0
         self.out_of_order = 0
-        self._last: int | None = None
+        self._first: int | None = None
+        self._last = 0
 
     def update(self, stamp_ns: int) -> int:
-        """Record a sample stamped ``stamp_ns``; return how many samples were lost before it."""
-        self.received += 1
-        if self._last is None:
-            self._last = stamp_ns
+        """Record a sample stamped ``stamp_ns``; return by how much the missing count grew."""
+        if self._first is None:
+            self._first = self._last = stamp_ns
+            self.received = 1
             return 0
-        gap = stamp_ns - self._last
-        if gap <= 0:
+        if stamp_ns <= self._last:
             self.out_of_order += 1
             return 0
         self._last = stamp_ns
-        missing = max(0, (gap + self.period_ns // 2) // self.period_ns - 1)
-        self.lost += missing
-        return missing
+        self.received += 1
+        span = (stamp_ns - self._first + self.period_ns // 2) // self.period_ns
+        lost = max(0, span + 1 - self.received)
+        grew = max(0, lost - self.lost)
+        self.lost = lost
+        return grew
 
     @property
     def loss_fraction(self) -> float:

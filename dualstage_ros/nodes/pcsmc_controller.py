@@ -186,8 +186,9 @@ class PCSMCControllerNode(Node):
         self._saturated = 0
         self._held_zero = False  # the watchdog zeroed the command; next valid state resets
         self._refused_reported = 0
-        if not self.lockstep:
-            self.create_timer(cfg.period_ns * 1e-9, self._check_watchdog, clock=steady_clock())
+        if not self.lockstep:  # checked every half timeout: zero within 1.5x watchdog_periods
+            check_ns = cfg.period_ns * max(1, cfg.watchdog_periods // 2)
+            self.create_timer(check_ns * 1e-9, self._check_watchdog, clock=steady_clock())
         self._diag = DiagnosticsPublisher(self, self._collect_diagnostics)
 
     # -- helpers ------------------------------------------------------------------------------
