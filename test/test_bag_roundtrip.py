@@ -142,8 +142,13 @@ def test_roundtrip_with_independent_readers(tmp_path: Path, compression: str) ->
                 assert message.publish_time == max(0, k * PERIOD_NS - 1000)
             count += 1
         assert count == 2 * n
-        names = [m.name for m in reader_m.iter_metadata()]
-        assert "rosbag2" in names and "dualstage_config" in names
+        records = {m.name: m.metadata for m in reader_m.iter_metadata()}
+        assert "dualstage_config" in records and "yaml" in records["dualstage_config"]
+        # the rosbag2 record: the bag's metadata (v9) as rosbag2's reader expects it
+        meta = yaml.safe_load(records["rosbag2"]["serialized_metadata"])
+        on_disk = yaml.safe_load((bag / "metadata.yaml").read_text())
+        assert meta == on_disk["rosbag2_bagfile_information"]
+        assert meta["version"] == 9 and meta["message_count"] == 2 * n
 
 
 def test_metadata_yaml_has_every_v9_field(tmp_path: Path) -> None:
