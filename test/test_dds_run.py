@@ -115,6 +115,10 @@ def test_lockstep_run_equals_simulate(tmp_path: Path, compose: bool, domain_id: 
     assert (out / "bag" / "metadata.yaml").is_file()
     assert list(out.glob("*.png")), sorted(p.name for p in out.iterdir())
     assert json.loads((out / "metrics.json").read_text()) == ros
+    # the run's configuration is stored in the bag (MCAP metadata dualstage_config/yaml)
+    from dualstage_ros.bag import read_config_yaml
+
+    assert read_config_yaml(out / "bag") == (out / "config.yaml").read_text()
     stats = json.loads((out / "stats.json").read_text())
     assert stats["steps"] == sim["samples"]
     assert stats["steps_per_s"] and stats["steps_per_s"] > 50
