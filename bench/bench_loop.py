@@ -61,6 +61,32 @@ def _qos() -> Any:
     )
 
 
+def set_fifo(priority: int) -> bool:
+    """SCHED_FIFO ``priority`` for every thread of this process (0: leave as is)."""
+    if priority <= 0:
+        return False
+    try:
+        param = os.sched_param(priority)
+        for tid in os.listdir("/proc/self/task"):
+            with contextlib.suppress(ProcessLookupError):
+                os.sched_setscheduler(int(tid), os.SCHED_FIFO, param)
+    except (PermissionError, OSError):
+        return False
+    return True
+
+
+def fifo_permitted() -> bool:
+    """Whether this process may use SCHED_FIFO (probed in a child, so nothing changes here)."""
+    code = "import os; os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))"
+    try:
+        return (
+            subprocess.run([sys.executable, "-c", code], capture_output=True, timeout=30).returncode
+            == 0
+        )
+    except (OSError, subprocess.SubprocessError):
+        return False
+
+
 def _stamp_ns(stamp: Any) -> int:
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
@@ -69,7 +95,7 @@ def _set_stamp(stamp: Any, t_ns: int) -> None:
     stamp.sec, stamp.nanosec = divmod(t_ns, 1_000_000_000)
 
 
-def role_stage(steps: int, warmup: int) -> None:
+def role_stage(steps: int, warmup: int, rt: int = 0) -> None:
     """Publish /clock + joint_states at step k, step on the command; print a JSON result."""
     import rclpy
     from rclpy.experimental import EventsExecutor
@@ -81,6 +107,7 @@ def role_stage(steps: int, warmup: int) -> None:
     node = rclpy.create_node("bare_stage")
     ex = EventsExecutor()
     ex.add_node(node)
+    set_fifo(rt)
     clock_pub = node.create_publisher(Clock, "/clock", _qos())
     js_pub = node.create_publisher(JointState, "joint_states", _qos())
     st: dict[str, Any] = {"k": 0, "last_pub": 0.0, "t_warm": None, "t_end": None}
@@ -123,7 +150,7 @@ def role_stage(steps: int, warmup: int) -> None:
         rclpy.try_shutdown()
 
 
-def role_trajectory() -> None:
+def role_trajectory(rt: int = 0) -> None:
     """On /clock t_k publish reference stamped t_k."""
     import rclpy
     from rclpy.executors import ExternalShutdownException
@@ -135,6 +162,7 @@ def role_trajectory() -> None:
     node = rclpy.create_node("bare_trajectory")
     ex = EventsExecutor()
     ex.add_node(node)
+    set_fifo(rt)
     pub = node.create_publisher(JointState, "reference", _qos())
     ref = JointState()
     ref.name = ["endpoint"]
@@ -158,7 +186,7 @@ def role_trajectory() -> None:
         rclpy.try_shutdown()
 
 
-def role_controller() -> None:
+def role_controller(rt: int = 0) -> None:
     """Pair joint_states and reference by stamp, publish command [u1, u2]."""
     import rclpy
     from rclpy.executors import ExternalShutdownException
@@ -170,6 +198,7 @@ def role_controller() -> None:
     node = rclpy.create_node("bare_controller")
     ex = EventsExecutor()
     ex.add_node(node)
+    set_fifo(rt)
     pub = node.create_publisher(Float64MultiArray, "command", _qos())
     cmd = Float64MultiArray()
     cmd.layout.dim = [MultiArrayDimension(label="u1,u2", size=2, stride=2)]
@@ -221,14 +250,14 @@ def _cpu_seconds(pid: int) -> float:
         return float("nan")
 
 
-def bench_bare(seconds: float, workdir: Path, domain_id: int) -> dict[str, Any]:
+def bench_bare(seconds: float, workdir: Path, domain_id: int, rt: int = 0) -> dict[str, Any]:
     """The bare 3-process lockstep loop: steps/s and CPU per process."""
     env = rosenv.ros_environment(domain_id)
-    me = [sys.executable, str(Path(__file__).resolve()), "--role"]
+    me = [sys.executable, str(Path(__file__).resolve()), "--rt", str(rt), "--role"]
     # calibrate the step count from the expected ~1k steps/s: run ~seconds of steps
     steps = max(500, int(1100 * seconds))
     warmup = 200
-    with Supervisor(workdir / "bare", env=env, sigint_timeout_s=3.0) as sup:
+    with Supervisor(workdir / f"bare_rt{rt}", env=env, sigint_timeout_s=3.0) as sup:
         sup.start("trajectory", [*me, "trajectory"])
         sup.start("controller", [*me, "controller"])
         stage = sup.start("stage", [*me, "stage", "--steps", str(steps), "--warmup", str(warmup)])
@@ -290,9 +319,11 @@ def bench_run(
     workdir: Path,
     domain_id: int,
     rate_hz: float | None = None,
+    rt: int = 0,
 ) -> dict[str, Any]:
     """One ``dualstage run`` (no bag) of ``duration_s`` sim time; its ``stats.json``."""
     name = f"{mode}{'_composed' if compose else ''}{'' if rate_hz is None else f'_{rate_hz:g}'}"
+    name += f"_rt{rt}"
     out_dir = workdir / name
     argv = _dualstage(
         "run",
@@ -310,6 +341,8 @@ def bench_run(
     )
     if compose:
         argv.append("--compose")
+    if rt > 0:
+        argv += ["--rt-priority", str(rt)]
     if rate_hz is not None:
         argv += ["--config", str(bench_config(workdir, rate_hz))]
     proc = subprocess.run(
@@ -352,53 +385,80 @@ def _fmt(x: Any, spec: str = ".3g") -> str:
 
 def print_table(results: dict[str, Any]) -> None:
     m = results["machine"]
-    print(f"machine: nproc={m['nproc']} cpu='{m['cpu']}' kernel={m['kernel']} ")
+    print(f"machine: nproc={m['nproc']} cpu='{m['cpu']}' kernel={m['kernel']}")
     print(f"         python={m['python']} load={m['loadavg']} at {m['date']}")
-    bare = results.get("bare")
-    if bare:
-        cpu = ", ".join(f"{k} {v:.0f}%" for k, v in bare["cpu_percent"].items())
-        print(f"bare 3-process loop : {bare['steps_per_s']:.0f} steps/s ({cpu})")
-    for key in ("lockstep", "lockstep_composed"):
-        r = results.get(key)
-        if r:
-            ratio = r.get("ratio_to_bare")
-            print(
-                f"{key:<20}: {_fmt(r.get('steps_per_s'), '.0f')} steps/s, ratio to bare "
-                f"{_fmt(ratio, '.2f')} (target >= 0.8)"
-            )
-    rows = results.get("realtime", [])
-    if rows:
-        hdr = (
-            "rate Hz",
-            "layout",
-            "achieved Hz",
-            "p50 ms",
-            "p99 ms",
-            "miss %",
-            "CPU % per process",
-        )
-        print("realtime:")
-        print("  " + " | ".join(hdr))
-        for r in rows:
-            print(
-                "  "
-                + " | ".join(
-                    [
-                        f"{r['rate_hz']:g}",
-                        r["layout"],
-                        _fmt(r.get("achieved_hz"), ".1f"),
-                        _fmt(r.get("latency_p50_ms"), ".3f"),
-                        _fmt(r.get("latency_p99_ms"), ".3f"),
-                        _fmt(
-                            None
-                            if r.get("deadline_miss_fraction") is None
-                            else 100.0 * r["deadline_miss_fraction"],
-                            ".3f",
-                        ),
-                        ", ".join(f"{k} {v:.0f}" for k, v in (r.get("cpu_percent") or {}).items()),
-                    ]
+    for block in results["runs"]:
+        rt = block["rt_priority"]
+        print(f"\n== scheduling: {'SCHED_FIFO ' + str(rt) if rt else 'normal (SCHED_OTHER)'}")
+        bare = block.get("bare")
+        if bare:
+            cpu = ", ".join(f"{k} {v:.0f}%" for k, v in bare["cpu_percent"].items())
+            print(f"bare 3-process loop : {bare['steps_per_s']:.0f} steps/s ({cpu})")
+        for key in ("lockstep", "lockstep_composed"):
+            r = block.get(key)
+            if r:
+                cpu = ", ".join(f"{k} {v:.0f}%" for k, v in (r.get("cpu_percent") or {}).items())
+                print(
+                    f"{key:<20}: {_fmt(r.get('steps_per_s'), '.0f')} steps/s, ratio to bare "
+                    f"{_fmt(r.get('ratio_to_bare'), '.2f')} (target >= 0.8; {cpu})"
                 )
-            )
+        rows = block.get("realtime", [])
+        if rows:
+            hdr = ("rate Hz", "layout", "achieved Hz", "p50 ms", "p99 ms", "miss %", "CPU %")
+            print("realtime:")
+            print("  " + " | ".join(hdr))
+            for r in rows:
+                miss = r.get("deadline_miss_fraction")
+                cpu = ", ".join(f"{k} {v:.0f}" for k, v in (r.get("cpu_percent") or {}).items())
+                cells = [
+                    f"{r['rate_hz']:g}",
+                    r["layout"],
+                    _fmt(r.get("achieved_hz"), ".1f"),
+                    _fmt(r.get("latency_p50_ms"), ".3f"),
+                    _fmt(r.get("latency_p99_ms"), ".3f"),
+                    _fmt(None if miss is None else 100.0 * miss, ".3f"),
+                    cpu,
+                ]
+                print("  " + " | ".join(cells))
+
+
+def measure(args: argparse.Namespace, work: Path, domain_id: int, rt: int) -> dict[str, Any]:
+    """Every loop measurement at one scheduling setting (``rt`` = SCHED_FIFO priority or 0)."""
+    block: dict[str, Any] = {"rt_priority": rt}
+    if "bare" in args.only:
+        block["bare"] = bench_bare(args.seconds, work, domain_id, rt)
+    if "lockstep" in args.only:
+        from dualstage_ros.config import load_sim_config
+
+        rate = load_sim_config(None).control_rate_hz
+        # about `seconds` of wall time at the bare loop's step rate
+        sim_s = max(0.2, args.seconds * 1100.0 / rate)
+        for compose in (False, True):
+            key = "lockstep_composed" if compose else "lockstep"
+            st = bench_run("lockstep", compose, sim_s, work, domain_id, rt=rt)
+            r: dict[str, Any] = {"steps_per_s": st.get("steps_per_s"), "steps": st.get("steps")}
+            if block.get("bare") and r["steps_per_s"]:
+                r["ratio_to_bare"] = r["steps_per_s"] / block["bare"]["steps_per_s"]
+            r["cpu_percent"] = st.get("cpu_percent")
+            block[key] = r
+    if "realtime" in args.only:
+        rows = []
+        for rate in args.rates:
+            for compose in (False, True):
+                st = bench_run("realtime", compose, args.seconds, work, domain_id, rate, rt)
+                rows.append(
+                    {
+                        "rate_hz": rate,
+                        "layout": "composed" if compose else "separate",
+                        "achieved_hz": st.get("achieved_hz"),
+                        "latency_p50_ms": st.get("latency_p50_ms"),
+                        "latency_p99_ms": st.get("latency_p99_ms"),
+                        "deadline_miss_fraction": st.get("deadline_miss_fraction"),
+                        "cpu_percent": st.get("cpu_percent"),
+                    }
+                )
+        block["realtime"] = rows
+    return block
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -415,60 +475,43 @@ def main(argv: Sequence[str] | None = None) -> int:
         default=["bare", "lockstep", "realtime", "bag"],
     )
     p.add_argument("--domain-id", type=int, default=None)
+    p.add_argument(
+        "--rt-priority",
+        type=int,
+        default=50,
+        help="also measure with SCHED_FIFO at this priority where permitted (0: do not)",
+    )
+    p.add_argument(
+        "--rt-only", action="store_true", help="measure only at --rt-priority (not also normal)"
+    )
+    p.add_argument("--rt", type=int, default=0, help=argparse.SUPPRESS)
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     p.add_argument("--json-out", metavar="FILE", help="also write the results as JSON to FILE")
     args = p.parse_args(argv)
 
     if args.role == "stage":
-        role_stage(args.steps, args.warmup)
+        role_stage(args.steps, args.warmup, args.rt)
         return 0
     if args.role == "trajectory":
-        role_trajectory()
+        role_trajectory(args.rt)
         return 0
     if args.role == "controller":
-        role_controller()
+        role_controller(args.rt)
         return 0
 
     lease = rosenv.lease_domain_id(args.domain_id)
-    results: dict[str, Any] = {"machine": machine(), "seconds": args.seconds}
+    results: dict[str, Any] = {"machine": machine(), "seconds": args.seconds, "runs": []}
+    priorities = [0] if args.rt_priority <= 0 else [0, args.rt_priority]
+    if args.rt_only:
+        priorities = [max(0, args.rt_priority)]
+    if any(priorities) and not fifo_permitted():
+        print("SCHED_FIFO not permitted here: measuring normal scheduling only", file=sys.stderr)
+        priorities = [0]
     with tempfile.TemporaryDirectory(prefix="dualstage-bench-") as tmp:
         work = Path(tmp)
         try:
-            if "bare" in args.only:
-                results["bare"] = bench_bare(args.seconds, work, lease.domain_id)
-            if "lockstep" in args.only:
-                from dualstage_ros.config import load_sim_config
-
-                rate = load_sim_config(None).control_rate_hz
-                # about `seconds` of wall time at the bare loop's step rate
-                sim_s = max(0.2, args.seconds * 1100.0 / rate)
-                for compose in (False, True):
-                    key = "lockstep_composed" if compose else "lockstep"
-                    st = bench_run("lockstep", compose, sim_s, work, lease.domain_id)
-                    r = {"steps_per_s": st.get("steps_per_s"), "steps": st.get("steps")}
-                    if results.get("bare") and r["steps_per_s"]:
-                        r["ratio_to_bare"] = r["steps_per_s"] / results["bare"]["steps_per_s"]
-                    r["cpu_percent"] = st.get("cpu_percent")
-                    results[key] = r
-            if "realtime" in args.only:
-                rows = []
-                for rate in args.rates:
-                    for compose in (False, True):
-                        st = bench_run(
-                            "realtime", compose, args.seconds, work, lease.domain_id, rate
-                        )
-                        rows.append(
-                            {
-                                "rate_hz": rate,
-                                "layout": "composed" if compose else "separate",
-                                "achieved_hz": st.get("achieved_hz"),
-                                "latency_p50_ms": st.get("latency_p50_ms"),
-                                "latency_p99_ms": st.get("latency_p99_ms"),
-                                "deadline_miss_fraction": st.get("deadline_miss_fraction"),
-                                "cpu_percent": st.get("cpu_percent"),
-                            }
-                        )
-                results["realtime"] = rows
+            for rt in priorities:
+                results["runs"].append(measure(args, work, lease.domain_id, rt))
             if "bag" in args.only:  # recorder throughput / drops: bench/bench_bag.py
                 from bench_bag import run_bench
 

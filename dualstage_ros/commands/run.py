@@ -111,6 +111,13 @@ def register(subparsers: Any) -> None:
         default=0.0,
         help="wall-clock limit of the run [s] (default: none); exceeded = failure",
     )
+    p.add_argument(
+        "--rt-priority",
+        metavar="N",
+        type=int,
+        default=0,
+        help="SCHED_FIFO priority 1-99 of the node processes where permitted (default 0: off)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.set_defaults(func=run)
 
@@ -133,6 +140,7 @@ class RunPlan:
     config_file: Path  # the SimConfig of the run (dump_yaml), stored in the bag
     ready_file: Path  # written by the recorder once it is subscribed
     children: dict[str, list[str]]  # name -> argv, in start order
+    rt_priority: int = 0  # SCHED_FIFO priority of the nodes (0 = normal scheduling)
 
 
 def _resolved_duration(cfg: Any) -> tuple[float, tuple[float, ...]]:
@@ -153,11 +161,12 @@ def _node_params(
     bag_dir: Path | None,
     ready_file: Path | None = None,
     config_file: Path | None = None,
+    rt_priority: int = 0,
 ) -> dict[str, Any]:
     """Node-only parameters of a run (beside the core values), by YAML key."""
     sim_time = plan_mode == "lockstep"
     params: dict[str, Any] = {
-        "/**": {"mode": plan_mode},
+        "/**": {"mode": plan_mode, "rt_priority": rt_priority},
         # In lockstep the trajectory node and the controller are driven by /clock messages and
         # state stamps, never by their ROS clock; use_sim_time would add one more /clock reader
         # (rclpy's TimeSource) per node: ~30 % of the lockstep step rate. The recorder runs on
@@ -218,6 +227,9 @@ def build_plan(args: argparse.Namespace) -> RunPlan:
     from ..config import load_sim_config
 
     cfg = apply_options(load_sim_config(args.config), args)
+    rt = int(getattr(args, "rt_priority", 0) or 0)
+    if not 0 <= rt <= 99:
+        raise ConfigurationError(f"--rt-priority = {rt}: expected an integer in [0, 99]")
     duration, starts = _resolved_duration(cfg)
     out = Path(args.out) if args.out else Path("runs") / time.strftime("%Y%m%d-%H%M%S")
     out = out.resolve()
@@ -246,6 +258,7 @@ def build_plan(args: argparse.Namespace) -> RunPlan:
         config_file=config_file,
         ready_file=ready_file,
         children=children,
+        rt_priority=rt,
     )
 
 
@@ -494,6 +507,7 @@ def _loop_stats(
     stats: dict[str, Any] = {
         "mode": plan.mode,
         "compose": plan.compose,
+        "rt_priority": plan.rt_priority,
         "control_rate_hz": plan.cfg.control_rate_hz,
         "duration_s": plan.duration_s,
         "active_wall_s": active_s,
@@ -663,7 +677,12 @@ def run(args: argparse.Namespace) -> int:
     plan.ready_file.unlink(missing_ok=True)
     plan.config_file.write_text(dump_yaml(plan.cfg))
     node_params = _node_params(
-        plan.mode, plan.duration_s, plan.bag_dir, plan.ready_file, plan.config_file
+        plan.mode,
+        plan.duration_s,
+        plan.bag_dir,
+        plan.ready_file,
+        plan.config_file,
+        plan.rt_priority,
     )
     plan.params_file.write_text(run_yaml(plan.cfg, node_params))
     prefix = "dualstage run"
