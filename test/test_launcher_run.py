@@ -104,3 +104,16 @@ def test_parse_stage_summary() -> None:
     )
     assert rt == {"ticks": 3001.0, "deadline_misses": 3.0, "latency_p99_ms": 0.41}
     assert run_cmd.parse_stage_summary("no summary here") == {}
+
+
+def test_rt_priority_reaches_every_node_and_is_range_checked(tmp_path: Path) -> None:
+    plan = run_cmd.build_plan(_args(tmp_path, "--rt-priority", "50"))
+    assert plan.rt_priority == 50
+    params = run_cmd._node_params(
+        plan.mode, plan.duration_s, plan.bag_dir, rt_priority=plan.rt_priority
+    )
+    tree = yaml.safe_load(run_cmd.run_yaml(plan.cfg, params))
+    assert tree["/**"]["ros__parameters"]["rt_priority"] == 50
+    assert run_cmd.build_plan(_args(tmp_path)).rt_priority == 0
+    with pytest.raises(ConfigurationError, match=r"--rt-priority = 100: expected an integer"):
+        run_cmd.build_plan(_args(tmp_path, "--rt-priority", "100"))
