@@ -15,6 +15,7 @@ import gc
 import os
 import sys
 import time
+from collections import deque
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -31,6 +32,7 @@ from ..params import node_spec
 
 __all__ = [
     "MODES",
+    "LocalBus",
     "common_specs",
     "mode_spec",
     "rt_priority_spec",
@@ -98,14 +100,56 @@ def set_rt_priority(node: Node, priority: int) -> bool:
     return True
 
 
+class LocalBus:
+    """In-process delivery of the loop's topics between the nodes of one process (composed).
+
+    A publishing node still publishes every message over DDS (recorder, tools, tests see the
+    same topics) and also hands it to the local subscribers registered here, which then do not
+    subscribe over DDS: no serialization round trip and no executor dispatch on the hot path.
+    Deliveries are queued and run by :func:`run_nodes` after the current callback returns (FIFO,
+    so a publisher's preallocated message is consumed before it is refilled), never re-entrantly.
+    """
+
+    def __init__(self) -> None:
+        self._subs: dict[str, list[Callable[[Any], None]]] = {}
+        self._queue: deque[tuple[Callable[[Any], None], Any]] = deque()
+        self.delivered = 0
+
+    def subscribe(self, topic: str, callback: Callable[[Any], None]) -> None:
+        """Register ``callback`` for ``topic`` (the relative or absolute name used in code)."""
+        self._subs.setdefault(topic, []).append(callback)
+
+    def deliver(self, topic: str, msg: Any) -> None:
+        """Queue ``msg`` for every local subscriber of ``topic``."""
+        for cb in self._subs.get(topic, ()):
+            self._queue.append((cb, msg))
+
+    @property
+    def pending(self) -> int:
+        return len(self._queue)
+
+    def drain(self, limit: int = 64) -> int:
+        """Run up to ``limit`` queued deliveries; returns how many ran."""
+        q = self._queue
+        n = 0
+        while q and n < limit:
+            cb, msg = q.popleft()
+            cb(msg)
+            n += 1
+        self.delivered += n
+        return n
+
+
 def run_nodes(
     name: str,
     factory: Callable[[], Sequence[Node]],
     args: Sequence[str] | None = None,
     done: Callable[[], bool] | None = None,
     exit_code: Callable[[], int] | None = None,
+    bus: LocalBus | None = None,
 ) -> int:
-    """Init rclpy, build the nodes, spin them on one EventsExecutor until ``done()``."""
+    """Init rclpy, build the nodes, spin them on one EventsExecutor until ``done()``; with a
+    ``bus``, its queued local deliveries are run between executor events."""
     from rclpy.experimental import EventsExecutor
 
     rclpy.init(args=list(args) if args is not None else None)
@@ -122,8 +166,14 @@ def run_nodes(
         gc.freeze()
         spin_once = executor.spin_once
         ok = rclpy.ok
-        while ok() and not (done is not None and done()):
-            spin_once(timeout_sec=0.05)
+        if bus is None:
+            while ok() and not (done is not None and done()):
+                spin_once(timeout_sec=0.05)
+        else:
+            drain = bus.drain
+            while ok() and not (done is not None and done()):
+                spin_once(timeout_sec=0.0 if bus.pending else 0.05)
+                drain()
         if exit_code is not None:
             code = exit_code()
     except (KeyboardInterrupt, ExternalShutdownException):

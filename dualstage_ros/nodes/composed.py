@@ -4,9 +4,11 @@
 ``dualstage_composed`` executable) runs ``trajectory_generator``, ``pcsmc_controller`` and
 ``stage_simulator`` with their usual names, parameters and topics (a ``-r __ns:=/axis`` remap
 moves all three), so the same YAML applies and, in lockstep, the result equals the separate
-processes (and ``core.simulate``) sample for sample. Messages still go through the middleware
-(intra-process round trips are ~3x faster than across processes here). The process exits when
-the stage's run is done and ``exit_when_done`` is true.
+processes (and ``core.simulate``) sample for sample. The loop's topics between the three
+(``/clock``, ``joint_states``, ``reference``, ``command``) are handed over in-process by a
+:class:`LocalBus` (no DDS round trip, no executor dispatch) and still published over DDS for
+everyone else (recorder, tools). The process exits when the stage's run is done and
+``exit_when_done`` is true.
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ from collections.abc import Sequence
 
 from rclpy.node import Node
 
-from ._common import run_nodes
+from ._common import LocalBus, run_nodes
 from .pcsmc_controller import PCSMCControllerNode
 from .stage_simulator import StageSimulator
 from .trajectory_generator import TrajectoryGenerator
@@ -25,11 +27,14 @@ from .trajectory_generator import TrajectoryGenerator
 __all__ = ["build_nodes", "main"]
 
 
-def build_nodes() -> tuple[TrajectoryGenerator, PCSMCControllerNode, StageSimulator]:
-    """The three nodes (the stage configured and activated when ``autostart``)."""
-    traj = TrajectoryGenerator()
-    ctrl = PCSMCControllerNode()
-    stage = StageSimulator()
+def build_nodes(
+    bus: LocalBus | None = None,
+) -> tuple[TrajectoryGenerator, PCSMCControllerNode, StageSimulator]:
+    """The three nodes (the stage configured and activated when ``autostart``); with ``bus``
+    the loop's topics between them are delivered in-process (they are still published)."""
+    traj = TrajectoryGenerator(bus=bus)
+    ctrl = PCSMCControllerNode(bus=bus)
+    stage = StageSimulator(bus=bus)
     stage.autostart()
     return traj, ctrl, stage
 
@@ -37,8 +42,10 @@ def build_nodes() -> tuple[TrajectoryGenerator, PCSMCControllerNode, StageSimula
 def main(args: Sequence[str] | None = None) -> int:
     holder: list[StageSimulator] = []
 
+    bus = LocalBus()
+
     def factory() -> list[Node]:
-        nodes = build_nodes()
+        nodes = build_nodes(bus)
         holder.append(nodes[2])
         return list(nodes)
 
@@ -54,7 +61,7 @@ def main(args: Sequence[str] | None = None) -> int:
         nodes_built.extend(factory())
         return nodes_built
 
-    return run_nodes("dualstage_composed", factory_all, args, done=done)
+    return run_nodes("dualstage_composed", factory_all, args, done=done, bus=bus)
 
 
 def _flush(nodes: Sequence[Node], timeout_s: float = 2.0) -> None:

@@ -65,7 +65,7 @@ from ..core.spec import from_flat
 from ..core.trajectory import RefSample
 from ..diagnostics import DiagnosticsPublisher, LoopStats, NodeHealth, health_status
 from ..params import ParameterGuard, node_spec, prefixed_specs
-from ._common import MODES, common_specs, run_nodes, set_rt_priority, steady_clock
+from ._common import MODES, LocalBus, common_specs, run_nodes, set_rt_priority, steady_clock
 
 __all__ = ["ControllerNodeConfig", "PCSMCControllerNode", "main"]
 
@@ -142,8 +142,9 @@ def _refusal_reason(msg: JointState) -> str:
 class PCSMCControllerNode(Node):
     """State + reference -> command over ``core.controller.PCSMCController`` (module doc)."""
 
-    def __init__(self, **kwargs: Any) -> None:
+    def __init__(self, bus: LocalBus | None = None, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
+        self._bus = bus
         self.params = ParameterGuard(
             self,
             _specs(),
@@ -177,8 +178,12 @@ class PCSMCControllerNode(Node):
         self._pub_state = self.create_publisher(
             Float64MultiArray, "controller_state", qos.CONTROLLER_STATE
         )
-        self.create_subscription(JointState, "joint_states", self._on_state, qos.JOINT_STATES)
-        self.create_subscription(JointState, "reference", self._on_reference, qos.REFERENCE)
+        if bus is None:
+            self.create_subscription(JointState, "joint_states", self._on_state, qos.JOINT_STATES)
+            self.create_subscription(JointState, "reference", self._on_reference, qos.REFERENCE)
+        else:  # composed: fed by the stage and the trajectory node in this process
+            bus.subscribe("joint_states", self._on_state)
+            bus.subscribe("reference", self._on_reference)
         # safety (issue 5): measurement watchdog (realtime), sample accounting, /diagnostics
         self._wd = Watchdog(cfg.watchdog_periods, cfg.period_ns)
         self._samples = SampleCounter(cfg.period_ns)
@@ -192,6 +197,12 @@ class PCSMCControllerNode(Node):
         self._diag = DiagnosticsPublisher(self, self._collect_diagnostics)
 
     # -- helpers ------------------------------------------------------------------------------
+    def _send_cmd(self) -> None:
+        """Publish the (refilled) command, and hand it to a stage in this process."""
+        self._pub_cmd.publish(self._cmd)
+        if self._bus is not None:
+            self._bus.deliver("command", self._cmd)
+
     def _report_stability(self, cfg: ControllerNodeConfig) -> None:
         if cfg.warning:
             self.get_logger().error(cfg.warning)
@@ -208,7 +219,7 @@ class PCSMCControllerNode(Node):
 
     def _publish(self, u1: float, u2: float, stamp: int, internals: Sequence[float] | None) -> None:
         fill_command(self._cmd, u1, u2, stamp)
-        self._pub_cmd.publish(self._cmd)
+        self._send_cmd()
         self._answered = stamp
         self._last_u = (u1, u2)
         if internals is not None:
@@ -250,7 +261,7 @@ class PCSMCControllerNode(Node):
         st = msg.header.stamp
         stamp = st.sec * 1_000_000_000 + st.nanosec
         if stamp == self._answered:  # lockstep re-publish of an answered state
-            self._pub_cmd.publish(self._cmd)
+            self._send_cmd()
             self.republished += 1
             return
         if stamp < self._answered:
@@ -333,7 +344,7 @@ class PCSMCControllerNode(Node):
         if self._wd.expired(time.monotonic_ns()):
             self._held_zero = True
             fill_command(self._cmd, 0.0, 0.0, max(self._answered, 0))  # cached answer: zero
-            self._pub_cmd.publish(self._cmd)
+            self._send_cmd()
             self._last_u = (0.0, 0.0)
             self.get_logger().warning(
                 f"no valid joint_states for {self.cfg.watchdog_periods} periods: command zeroed"

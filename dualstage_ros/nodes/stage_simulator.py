@@ -72,7 +72,7 @@ from ..core.spec import ParamSpec, flat_specs
 from ..diagnostics import DiagnosticsPublisher, LoopStats, NodeHealth, health_status
 from ..drivers.base import DriverError, StageDriver, load_driver
 from ..params import ParameterGuard, _overrides, node_spec
-from ._common import common_specs, run_nodes, set_rt_priority, steady_clock
+from ._common import LocalBus, common_specs, run_nodes, set_rt_priority, steady_clock
 
 __all__ = ["LatencyHistogram", "StageHostConfig", "StageSimulator", "main"]
 
@@ -184,8 +184,9 @@ def host_specs() -> dict[str, ParamSpec]:
 class StageSimulator(LifecycleNode):
     """Lifecycle host of a stage driver (module doc)."""
 
-    def __init__(self, **kwargs: Any) -> None:
+    def __init__(self, bus: LocalBus | None = None, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
+        self._bus = bus
         hspecs = host_specs()
         spec_text = str(_overrides(self).get("driver", "sim"))
         self.driver_cls: type[StageDriver] = load_driver(spec_text)
@@ -247,6 +248,7 @@ class StageSimulator(LifecycleNode):
         self._sub_cmd: Any = None
         self._timers: list[Any] = []
         self._diag: DiagnosticsPublisher | None = None
+        self._bus_subscribed = False
         self._reset_counters()
         # emergency stop: std_srvs/Trigger services, available in every lifecycle state
         self.estop = EStopLatch()
@@ -297,9 +299,13 @@ class StageSimulator(LifecycleNode):
         self._pub_js = self.create_publisher(JointState, "joint_states", qos.JOINT_STATES)
         if self.lockstep:
             self._pub_clock = self.create_publisher(Clock, "/clock", qos.CLOCK)
-        self._sub_cmd = self.create_subscription(
-            Float64MultiArray, "command", self._on_command, qos.COMMAND
-        )
+        if self._bus is None:
+            self._sub_cmd = self.create_subscription(
+                Float64MultiArray, "command", self._on_command, qos.COMMAND
+            )
+        elif not self._bus_subscribed:  # composed: the controller in this process
+            self._bus.subscribe("command", self._on_command)
+            self._bus_subscribed = True
         self._watchdog = Watchdog(self.cfg.safety.watchdog_periods, self.cfg.period_ns)
         if self.cfg.duration_s > 0.0:
             self._last_k = round(self.cfg.duration_s * 1e9) // self.cfg.period_ns
@@ -373,6 +379,18 @@ class StageSimulator(LifecycleNode):
             self.driver.close()
             self.driver = None
 
+    # -- publishing ---------------------------------------------------------------------------
+    def _send_js(self) -> None:
+        """Publish the (refilled) state, and hand it to nodes in this process (composed)."""
+        self._pub_js.publish(self._js)
+        if self._bus is not None:
+            self._bus.deliver("joint_states", self._js)
+
+    def _send_clock(self) -> None:
+        self._pub_clock.publish(self._clock_msg)
+        if self._bus is not None:
+            self._bus.deliver("/clock", self._clock_msg)
+
     # -- lockstep -------------------------------------------------------------------------
     def peers_ready(self) -> bool:
         """Controller, trajectory (and recorder) matched on the contract topics.
@@ -384,6 +402,16 @@ class StageSimulator(LifecycleNode):
         of ``reference`` and of ``command`` in the graph (the recorder records them too).
         """
         rec = self.cfg.wait_for_recorder
+        if self._bus is not None:  # composed: controller and trajectory are in this process
+            if not rec:
+                return True
+            # the recorder; in realtime the trajectory also reads joint_states over DDS
+            need_js = 1 + (0 if self.lockstep else 1)
+            return (
+                self._pub_js.get_subscription_count() >= need_js
+                and self.count_subscribers("reference") >= 1
+                and self.count_subscribers("command") >= 1
+            )
         need = 1 + (0 if self.lockstep else 1) + (1 if rec else 0)
         if self.lockstep and self._pub_clock.get_subscription_count() < 1:
             return False
@@ -422,9 +450,10 @@ class StageSimulator(LifecycleNode):
         sample = drv.read()
         self._sample = sample
         stamp = sample.stamp_ns
-        self._pub_clock.publish(fill_clock(self._clock_msg, stamp))
+        fill_clock(self._clock_msg, stamp)
+        self._send_clock()
         fill_joint_states(self._js, sample)
-        self._pub_js.publish(self._js)
+        self._send_js()
         self._pub_stamp = stamp
         self._sent_mono = time.monotonic_ns()
         self._waiting = True
@@ -440,8 +469,8 @@ class StageSimulator(LifecycleNode):
                     f"no command for step {self.k} within {self.cfg.lockstep_timeout_s} s: "
                     f"re-publishing (x{self.republished})"
                 )
-            self._pub_clock.publish(self._clock_msg)
-            self._pub_js.publish(self._js)
+            self._send_clock()
+            self._send_js()
             self._sent_mono = time.monotonic_ns()
 
     # -- commands -------------------------------------------------------------------------
@@ -561,7 +590,7 @@ class StageSimulator(LifecycleNode):
         stamp = self._epoch0 + self._rt_k * pns if drv.simulated else sample.stamp_ns
         fill_joint_states(self._js, sample, stamp)
         self._sent_mono = time.monotonic_ns()
-        self._pub_js.publish(self._js)
+        self._send_js()
         self._pub_stamp = stamp
         self._account(sample)
         if self._last_k >= 0 and (self._rt_k if drv.simulated else self.ticks) >= self._last_k:

@@ -51,7 +51,7 @@ from ..core.spec import from_flat
 from ..core.trajectory import ReferenceGenerator, RefSample, TrajectoryConfig
 from ..diagnostics import DiagnosticsPublisher, LoopStats, NodeHealth, health_status
 from ..params import ParameterGuard, node_spec, prefixed_specs
-from ._common import common_specs, run_nodes, set_rt_priority, steady_clock
+from ._common import LocalBus, common_specs, run_nodes, set_rt_priority, steady_clock
 
 __all__ = ["TrajectoryGenerator", "TrajectoryNodeConfig", "main"]
 
@@ -110,8 +110,9 @@ def _build(v: Mapping[str, Any]) -> TrajectoryNodeConfig:
 class TrajectoryGenerator(Node):
     """Reference publisher over ``core.trajectory.ReferenceGenerator`` (see module doc)."""
 
-    def __init__(self, **kwargs: Any) -> None:
+    def __init__(self, bus: LocalBus | None = None, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
+        self._bus = bus
         self.params = ParameterGuard(
             self,
             _specs(),
@@ -140,7 +141,9 @@ class TrajectoryGenerator(Node):
             self._state_sub = self.create_subscription(
                 JointState, "joint_states", self._on_state, qos.JOINT_STATES
             )
-        if self.lockstep:
+        if self.lockstep and bus is not None:  # composed: ticked by the stage in this process
+            bus.subscribe("/clock", self._on_clock)
+        elif self.lockstep:
             self.create_subscription(Clock, "/clock", self._on_clock, qos.CLOCK)
         else:
             self.create_timer(cfg.period_ns * 1e-9, self._on_timer, clock=steady_clock())
@@ -172,6 +175,12 @@ class TrajectoryGenerator(Node):
             return (last - t0) * 1e-9
         return (time.time_ns() - t0) * 1e-9
 
+    def _send(self) -> None:
+        """Publish the (refilled) reference, and hand it to a controller in this process."""
+        self._pub.publish(self._msg)
+        if self._bus is not None:
+            self._bus.deliver("reference", self._msg)
+
     # -- callbacks ----------------------------------------------------------------------------
     def _on_clock(self, msg: Clock) -> None:
         self._tick(time_to_ns(msg.clock))
@@ -186,7 +195,7 @@ class TrajectoryGenerator(Node):
             fill_reference(self._msg, stamp, gen.sample(stamp * 1e-9))
             self._last_stamp = stamp
             self._stats.tick(time.monotonic_ns())
-        self._pub.publish(self._msg)
+        self._send()
         self.published += 1
 
     def _on_timer(self) -> None:
@@ -208,7 +217,7 @@ class TrajectoryGenerator(Node):
             )
             fill_reference(self._msg, m.stamp_ns, ref)
             self._last_stamp = m.stamp_ns
-            self._pub.publish(self._msg)
+            self._send()
             self.published += 1
             return
         gen = self.gen
@@ -227,7 +236,7 @@ class TrajectoryGenerator(Node):
             stamp = t0 + k * pns
             fill_reference(self._msg, stamp, gen.sample(k * pns * 1e-9))
         self._last_stamp = stamp
-        self._pub.publish(self._msg)
+        self._send()
         self.published += 1
 
     def _on_state(self, msg: JointState) -> None:
