@@ -49,13 +49,17 @@ CONFIG = ROOT / "config" / "dualstage.yaml"
 NODES = ("stage_simulator", "pcsmc_controller", "trajectory_generator")
 
 
-def node_argv(node: str, rate: float, work: Path) -> list[str]:
+def node_argv(node: str, rate: float, work: Path, rt_priority: int = 0) -> list[str]:
     """Command line of one node in realtime mode at ``rate`` Hz: the package YAML plus an
     override YAML under the node's name (``-p`` would lose against the YAML's node section)."""
     import yaml
 
     mode = "loop_mode" if node == "pcsmc_controller" else "mode"
-    values: dict[str, Any] = {"control_rate_hz": float(rate), mode: "realtime"}
+    values: dict[str, Any] = {
+        "control_rate_hz": float(rate),
+        mode: "realtime",
+        "rt_priority": rt_priority,
+    }
     if node == "stage_simulator":
         values.update({"duration_s": 0.0, "autostart": True})
     if node == "trajectory_generator":
@@ -101,7 +105,7 @@ def soak(args: argparse.Namespace) -> dict[str, Any]:
     result: dict[str, Any] = {}
     with Supervisor(log_dir, env=env) as sup:
         for node in NODES:
-            sup.start(node, node_argv(node, args.rate, log_dir))
+            sup.start(node, node_argv(node, args.rate, log_dir, args.rt_priority))
         procs = {n: psutil.Process(sup[n].pid) for n in NODES}
         rclpy.init(domain_id=lease.domain_id)
         probe = rclpy.create_node("soak_probe")
@@ -214,6 +218,7 @@ def soak(args: argparse.Namespace) -> dict[str, Any]:
                 "load_avg_1m_at_end": os.getloadavg()[0],
             },
             "minutes": args.minutes,
+            "rt_priority": args.rt_priority,
             "rate_hz": args.rate,
             "warmup_s": warmup,
             "moves": moves,
@@ -236,6 +241,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--warmup-s", type=float, default=None, help="memory reference time [s]")
     p.add_argument("--start-delay-s", type=float, default=3.0, help="discovery time [s]")
     p.add_argument("--domain-id", type=int, default=78, help="ROS domain (default 78)")
+    p.add_argument(
+        "--rt-priority", type=int, default=0, help="SCHED_FIFO priority of the nodes (0 = off)"
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     args = p.parse_args(argv)
     res = soak(args)
@@ -244,7 +252,8 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     m = res["machine"]
     print(
-        f"soak: {res['minutes']} min realtime at {res['rate_hz']:g} Hz, {res['moves']} moves;"
+        f"soak: {res['minutes']} min realtime at {res['rate_hz']:g} Hz, {res['moves']} moves,"
+        f" rt_priority {res['rt_priority']};"
         f" {m['nproc']} CPUs, {m['cpu']}, kernel {m['kernel']}, load {m['load_avg_1m_at_end']:.2f}"
     )
     print(
