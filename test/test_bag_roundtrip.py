@@ -328,3 +328,31 @@ def test_load_run_needs_the_contract_topics(tmp_path: Path) -> None:
         load_run(bag)
     with pytest.raises(InputError, match="no such bag"):
         bag_info(tmp_path / "missing")
+
+
+def test_load_run_pairs_by_publication_order_when_delivery_reorders(tmp_path: Path) -> None:
+    """Topics reach the recorder out of order (composed runs, a busy recorder): the command of
+    state k is logged after state k+1. The senders' publish times give the pairing."""
+    bag = tmp_path / "reordered"
+    w = BagWriter(bag)
+    for t, tp in (("/joint_states", JS), ("/reference", JS), ("/command", FMA)):
+        w.add_topic(t, tp)
+    w.add_topic("/controller_state", FMA)
+    n = 50
+    pub = lambda k, j: 10**9 + k * PERIOD_NS + j * 1000  # noqa: E731 - publish time of step k
+    for k in range(n):
+        t = k * PERIOD_NS
+        w.write(
+            "/joint_states", encode_joint_state(t, ["coarse", "fine"], [k, 0], [], []), t, pub(k, 0)
+        )
+        w.write("/reference", encode_joint_state(t, ["endpoint"], [k], [0], [0]), t, pub(k, 0))
+        if k:  # the answers to state k-1 are delivered after state k
+            w.write("/command", encode_float64_multi_array([k - 1, 0], "u1,u2"), t, pub(k - 1, 1))
+            w.write(
+                "/controller_state", encode_float64_multi_array([-(k - 1)], "x"), t, pub(k - 1, 2)
+            )
+    w.close()
+    run = load_run(bag)
+    assert np.array_equal(run.u[: n - 1, 0], np.arange(n - 1))
+    assert run.internals is not None
+    assert np.array_equal(run.internals[: n - 1, 0], -np.arange(n - 1))

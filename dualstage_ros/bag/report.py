@@ -8,12 +8,11 @@ stamp order; a stamp seen twice (lockstep re-publish) counts once. For each samp
   ``yr + vr*dt + ar*dt^2/2``, ``vr + ar*dt`` (as the controller does); before the first
   reference, the first one;
 - command ``u_k``: the command echoing the sample's stamp (``layout.dim[1]`` labelled
-  ``stamp``), else the first ``command`` received (bag order) after the sample's
-  ``joint_states`` (the answer to state k); a sample without an answer keeps the previous
-  command (zero before the first one);
-- ``controller_state``: likewise by echoed stamp, else the first one received after the
-  command of sample k (the controller publishes it right after that command; the next state
-  may arrive in between).
+  ``stamp``), else the newest ``joint_states`` published before the command (publication order:
+  the senders' source timestamps, i.e. the bag's publish times, ties and bags without them in
+  bag order); a sample without an answer keeps the previous command (zero before the first);
+- ``controller_state``: likewise by echoed stamp, else the command its controller published
+  just before it (delivery to the recorder may reorder topics, publication order does not).
 
 The topics are looked up under any namespace: ``/ns/joint_states`` is used if no
 ``/joint_states`` exists (the first namespace in sorted order). ``info`` holds ``alpha`` and
@@ -107,19 +106,20 @@ def load_run(path: str | Path) -> RunData:
         )
     by_name = {v: k for k, v in topics.items()}
     msgs: list[BagMessage] = contents.messages
-    states: list[tuple[int, float, float, int]] = []  # stamp, y1, y2, order
+    states: dict[int, tuple[float, float]] = {}  # stamp -> (y1, y2), first message wins
     refs: dict[int, tuple[float, float, float]] = {}
-    answers: list[tuple[int, str, np.ndarray, int | None]] = []  # order, kind, data, stamp
+    # (publish time, bag order, kind, data or state stamp, echoed stamp) of every
+    # joint_states / command / controller_state message
+    events: list[tuple[int, int, str, Any, int | None]] = []
     labels: tuple[str, ...] = ()
-    seen_stamps: set[int] = set()
     for order, m in enumerate(msgs):
         kind = by_name[m.topic]
         if kind == "joint_states":
             js = decode_joint_state(m.data)
-            if js.stamp_ns in seen_stamps or js.position.shape[0] < 2:
+            if js.position.shape[0] < 2:
                 continue
-            seen_stamps.add(js.stamp_ns)
-            states.append((js.stamp_ns, float(js.position[0]), float(js.position[1]), order))
+            states.setdefault(js.stamp_ns, (float(js.position[0]), float(js.position[1])))
+            events.append((m.publish_time_ns, order, kind, js.stamp_ns, None))
         elif kind == "reference":
             rs = decode_joint_state(m.data)
             pos = float(rs.position[0]) if rs.position.shape[0] else 0.0
@@ -130,14 +130,13 @@ def load_run(path: str | Path) -> RunData:
             arr = decode_float64_multi_array(m.data)
             if kind == "controller_state" and not labels and arr.dims:
                 labels = tuple(x for x in arr.dims[0][0].split(",") if x)
-            answers.append((order, kind, arr.data, _echoed_stamp(arr.dims)))
+            events.append((m.publish_time_ns, order, kind, arr.data, _echoed_stamp(arr.dims)))
     if not states:
         raise InputError(f"bag {str(path)!r}: no joint_states samples")
     if not refs:
         raise InputError(f"bag {str(path)!r}: no reference samples")
-    states.sort(key=lambda s: s[0])
-    n = len(states)
-    stamps = np.array([s[0] for s in states], dtype=np.int64)
+    stamps = np.array(sorted(states), dtype=np.int64)
+    n = len(stamps)
     ref_stamps = np.array(sorted(refs), dtype=np.int64)
     ref_vals = np.array([refs[int(s)] for s in ref_stamps], dtype=np.float64)
     idx = np.searchsorted(ref_stamps, stamps, side="right") - 1
@@ -148,40 +147,34 @@ def load_run(path: str | Path) -> RunData:
     vr = r0[:, 1] + r0[:, 2] * dt
     ar = r0[:, 2].copy()
 
-    # answers: first command / controller_state after each state's arrival (bag order)
-    order_of_state = np.array([s[3] for s in states], dtype=np.int64)
-    arrival = np.argsort(order_of_state, kind="stable")  # states in arrival order
-    arr_orders = order_of_state[arrival]
+    # Answers, swept in publication order (publish time = the sender's source timestamp; ties
+    # and bags without it: bag order): a command answers the state its echoed stamp names,
+    # else the newest state published before it; a controller_state belongs to the command
+    # its controller published just before it (or its echoed stamp).
     u = np.zeros((n, 2))
     have_u = np.zeros(n, dtype=bool)
     k_int = len(labels)
     internals = np.full((n, k_int), np.nan) if k_int else None
     have_i = np.zeros(n, dtype=bool)
     index_of_stamp = {int(st): i for i, st in enumerate(stamps)}
-    has_commands = any(kind == "command" for _o, kind, _d, _e in answers)
+    has_commands = any(e[2] == "command" for e in events)
+    last_state_k = -1
     last_cmd_k = -1
-    for order, kind, data, echoed in answers:
-        # a command that echoes its state's stamp answers that state (arrival order across
-        # topics is not guaranteed, e.g. composed runs); else: the state received before it
+    for _pub, _order, kind, payload, echoed in sorted(events, key=lambda e: (e[0], e[1])):
+        if kind == "joint_states":
+            last_state_k = index_of_stamp[int(payload)]
+            continue
         k_echo = index_of_stamp.get(echoed) if echoed is not None else None
-        if k_echo is not None:
-            k = k_echo
-        else:
-            pos = int(np.searchsorted(arr_orders, order, side="right")) - 1
-            if pos < 0:
-                continue
-            k = int(arrival[pos])
+        data = payload
         if kind == "command":
-            if not have_u[k] and data.shape[0] >= 2:
+            k = last_state_k if k_echo is None else k_echo
+            if k >= 0 and not have_u[k] and data.shape[0] >= 2:
                 u[k] = data[:2]
                 have_u[k] = True
-                last_cmd_k = k
+            last_cmd_k = k
         elif internals is not None and data.shape[0] == k_int:
-            # without an echoed stamp: the controller publishes controller_state right after
-            # the command of the same step, so pair it with that command (the next state may
-            # have arrived in between)
-            if k_echo is None and has_commands:
-                k = last_cmd_k
+            k_prev = last_cmd_k if has_commands else last_state_k
+            k = k_prev if k_echo is None else k_echo
             if k >= 0 and not have_i[k]:
                 internals[k] = data
                 have_i[k] = True
@@ -196,8 +189,8 @@ def load_run(path: str | Path) -> RunData:
     info["samples_with_command"] = float(have_u.sum())
     return RunData(
         t=stamps.astype(np.float64) * 1e-9,
-        y1=np.array([s[1] for s in states]),
-        y2=np.array([s[2] for s in states]),
+        y1=np.array([states[int(st)][0] for st in stamps]),
+        y2=np.array([states[int(st)][1] for st in stamps]),
         yr=yr,
         vr=vr,
         ar=ar,
