@@ -1,9 +1,13 @@
 """Explicit QoS profile of every stream of the topic contract (docs/DESIGN.md, docs/nodes.md).
 
 All control streams are reliable, keep-last, volatile: in lockstep a lost sample would stall the
-loop until the stage's re-publish timeout, and the depth (100) absorbs bursts without blocking
-the writer. ``goal`` and ``/diagnostics`` are low-rate (depth 10). ``/clock`` is reliable so that
-every lockstep tick reaches the trajectory node.
+loop until the stage's re-publish timeout, and the depth absorbs bursts without blocking the
+writer. The depth (2000) is the writer's history: a reliable keep-last writer drops a sample that
+a slow reader (the bag recorder under load) has not acknowledged once ``depth`` newer samples
+exist, so the depth bounds how far the recorder may lag (2000 samples = 0.4 s at 5 kHz lockstep,
+1 s at 2 kHz) before it loses messages; 100 lost blocks of samples under load in composed
+lockstep runs (test/test_dds_run.py). ``goal`` and ``/diagnostics`` are low-rate (depth 10).
+``/clock`` is reliable so that every lockstep tick reaches the trajectory node.
 """
 
 from __future__ import annotations
@@ -32,10 +36,10 @@ def control_stream(depth: int = 100) -> QoSProfile:
     )
 
 
-JOINT_STATES = control_stream(100)
-REFERENCE = control_stream(100)
-COMMAND = control_stream(100)
-CONTROLLER_STATE = control_stream(100)
-CLOCK = control_stream(100)
+JOINT_STATES = control_stream(2000)
+REFERENCE = control_stream(2000)
+COMMAND = control_stream(2000)
+CONTROLLER_STATE = control_stream(2000)
+CLOCK = control_stream(2000)
 GOAL = control_stream(10)
 DIAGNOSTICS = control_stream(10)
