@@ -61,8 +61,14 @@ def _env(domain: int) -> dict[str, str]:
     return env
 
 
-def bench_recorder(rate: float, seconds: float, domain: int, tmp: Path) -> dict[str, Any]:
-    """Record 3 topics published at ``rate`` Hz (``inf``: flood) for ``seconds``."""
+def bench_recorder(
+    rate: float, seconds: float, domain: int, tmp: Path, pub_depth: int = 100
+) -> dict[str, Any]:
+    """Record 3 topics published at ``rate`` Hz (``inf``: flood) for ``seconds``.
+
+    The publishers are reliable keep-last ``pub_depth`` (100: the original contract depth, the
+    least slack a slow reader gets).
+    """
     env = _env(domain)
     bag = tmp / f"bag_{int(rate) if rate != float('inf') else 'flood'}"
     ready = tmp / (bag.name + ".ready")
@@ -84,7 +90,7 @@ def bench_recorder(rate: float, seconds: float, domain: int, tmp: Path) -> dict[
         pub_rate = rate if rate != float("inf") else 1e9
         pub = subprocess.Popen(
             [sys.executable, "-m", "dualstage_ros.bag.synthetic", "--rate", str(pub_rate),
-             "--count", str(count), "--linger-s", "1.0"],
+             "--count", str(count), "--linger-s", "1.0", "--depth", str(pub_depth)],
             env=env, cwd=tmp, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
         )  # fmt: skip
         ps = psutil.Process(rec.pid)
@@ -124,6 +130,7 @@ def run_bench(
     rates: tuple[float, ...] = (1000.0, 2000.0, 5000.0),
     domain_id: int | None = None,
     flood: bool = True,
+    pub_depth: int = 100,
 ) -> dict[str, Any]:
     """All figures as one dict (callable from bench/bench_loop.py for a combined run)."""
     from dualstage_ros import rosenv
@@ -134,10 +141,15 @@ def run_bench(
         rows = []
         with tempfile.TemporaryDirectory(prefix="dualstage-bench-bag-") as tmp:
             for r in [*rates, *([float("inf")] if flood else [])]:
-                rows.append(bench_recorder(r, seconds, lease.domain_id, Path(tmp)))
+                rows.append(bench_recorder(r, seconds, lease.domain_id, Path(tmp), pub_depth))
     finally:
         lease.release()
-    return {"writer_msgs_per_s": writer, "recorder": rows, "seconds": seconds}
+    return {
+        "writer_msgs_per_s": writer,
+        "recorder": rows,
+        "seconds": seconds,
+        "pub_depth": pub_depth,
+    }
 
 
 def format_results(res: dict[str, Any]) -> str:
@@ -148,7 +160,8 @@ def format_results(res: dict[str, Any]) -> str:
         lines.append(f"  {comp:5s} {v:10.0f} msg/s")
     lines += [
         "",
-        f"bag_recorder over DDS, 3 topics, {res['seconds']:g} s per rate:",
+        f"bag_recorder over DDS, 3 topics, {res['seconds']:g} s per rate, publishers reliable "
+        f"keep-last {res.get('pub_depth', 100)}:",
         "",
         "| loop rate | achieved | published | recorded | dropped | recorded msg/s | rec CPU |",
         "|---|---|---|---|---|---|---|",
@@ -170,8 +183,11 @@ def main() -> int:
     ap.add_argument("--no-flood", action="store_true")
     ap.add_argument("--domain-id", type=int, default=None, help="default: a free one")
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--pub-depth", type=int, default=100, help="publishers' keep-last depth")
     args = ap.parse_args()
-    res = run_bench(args.seconds, tuple(args.rates), args.domain_id, not args.no_flood)
+    res = run_bench(
+        args.seconds, tuple(args.rates), args.domain_id, not args.no_flood, args.pub_depth
+    )
     if args.json:
         for row in res["recorder"]:
             if row["rate_hz"] == float("inf"):

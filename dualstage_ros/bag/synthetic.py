@@ -57,6 +57,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--subscribers", type=int, default=1, help="matched subscriptions to wait for")
     ap.add_argument("--wait-s", type=float, default=20.0, help="longest wait for subscribers [s]")
     ap.add_argument("--linger-s", type=float, default=1.0, help="stay alive after the last step")
+    ap.add_argument(
+        "--depth", type=int, default=1000, help="keep-last depth of the reliable publishers"
+    )
     args = ap.parse_args(argv)
 
     import rclpy
@@ -70,7 +73,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     rclpy.init(args=[])
     node = rclpy.create_node("synthetic_publisher")
     try:
-        qos = control_stream(100)
+        qos = control_stream(args.depth)
         pubs: dict[str, Any] = {
             "joint_states": node.create_publisher(JointState, "joint_states", qos),
             "reference": node.create_publisher(JointState, "reference", qos),

@@ -3,7 +3,7 @@
 Message ``i`` (log time ``t_i``) is published at wall time ``T0 + (t_i - t_first - offset) / rate``
 (absolute deadlines, so no drift accumulates); payloads are published as recorded (raw CDR,
 never deserialized). Each topic's publisher takes reliability and durability from the bag's
-``offered_qos_profiles`` (first offer; history keep-last with the recorded depth, at least 100).
+``offered_qos_profiles`` (first offer; history keep-last with the recorded depth, at least 1000).
 With ``clock: true`` the player publishes ``/clock`` = the bag time of each message just before
 it (so nodes on ``use_sim_time`` run on the recorded time) and does not replay a recorded
 ``/clock``. ``topics`` selects topics, ``remap`` renames them (``A:=B``), ``start_offset_s`` skips
@@ -76,7 +76,7 @@ def parse_remaps(items: Sequence[str]) -> dict[str, str]:
 
 def _qos(offers: Sequence[dict[str, Any]]) -> QoSProfile:
     first = offers[0] if offers else {}
-    depth = max(100, int(first.get("depth", 0) or 0))
+    depth = max(1000, int(first.get("depth", 0) or 0))
     rel = (
         ReliabilityPolicy.BEST_EFFORT
         if first.get("reliability") == "best_effort"
