@@ -81,7 +81,8 @@ def _specs() -> dict[str, Any]:
     specs["outage_periods"] = node_spec(
         "outage_periods",
         50,
-        "realtime: control periods without any command before the loop counts as broken (the "
+        "realtime: control periods without a controller step (controller_state) before the "
+        "loop counts as broken (the "
         "reference then follows the measured state; it re-plans from there when commands resume)",
         lo=1,
         hi=100000,
@@ -158,7 +159,10 @@ class TrajectoryGenerator(Node):
         self._outage_sub: Any = None
         if not self.lockstep:
             self.create_subscription(
-                Float64MultiArray, "command", self._on_command_seen, qos.COMMAND
+                Float64MultiArray,
+                "controller_state",
+                self._on_command_seen,
+                qos.CONTROLLER_STATE,
             )
         self._diag = DiagnosticsPublisher(self, self._collect_diagnostics)
 
@@ -286,6 +290,8 @@ class TrajectoryGenerator(Node):
 
     # -- loop supervision (realtime) --------------------------------------------------------
     def _on_command_seen(self, msg: Float64MultiArray) -> None:
+        """A ``controller_state``: the controller stepped with a reference (it publishes none
+        for the zero commands it sends before it has one, nor for its watchdog's zero)."""
         self._cmd_mono = time.monotonic_ns()
         if self.outage and self._meas is not None:
             self._leave_outage()
@@ -299,7 +305,7 @@ class TrajectoryGenerator(Node):
                 JointState, "joint_states", self._on_state_outage, qos.JOINT_STATES
             )
         self.get_logger().warning(
-            f"no command for {self.cfg.outage_periods} periods: the loop is broken; the "
+            f"no controller step for {self.cfg.outage_periods} periods: the loop is broken; the "
             "reference follows the measured state until commands resume"
         )
 
@@ -320,12 +326,7 @@ class TrajectoryGenerator(Node):
             self.gen = ReferenceGenerator(self.cfg.nominal.coarse, traj, t0=t)
         gen = self.gen
         target = gen.final_target
-        if abs(v) < 1e-3:
-            # at rest: hold the measured position for outage_periods before moving, so that a
-            # restarted controller has the reference before it moves (no error build-up)
-            gen.restart_from(y, 0.0, t + self.cfg.outage_periods * self.cfg.period_ns * 1e-9)
-        else:
-            gen.restart_from(y, v, t)
+        gen.restart_from(y, v, t)
         self.outage = False
         if self._outage_sub is not None:
             self.destroy_subscription(self._outage_sub)
