@@ -155,6 +155,17 @@ class Collector:
             lambda: all(self.subs[t].get_publisher_count() >= 1 for t in topics), timeout
         )
 
+    def set_remote_parameter(self, node: str, name: str, value: object) -> Any:
+        """``set_parameters`` on another process's node; returns its SetParametersResult."""
+        from rclpy.parameter import Parameter
+        from rclpy.parameter_client import AsyncParameterClient
+
+        client = AsyncParameterClient(self.node, node)
+        assert client.wait_for_services(timeout_sec=10.0), f"no parameter services of {node}"
+        fut = client.set_parameters([Parameter(name, value=value)])
+        assert self.spin_until(fut.done, 10.0), f"set_parameters on {node} timed out"
+        return fut.result().results[0]
+
     def publish_goal(self, target: float) -> None:
         from std_msgs.msg import Float64
 

@@ -9,6 +9,7 @@
 from __future__ import annotations
 
 import dataclasses
+import re
 from pathlib import Path
 
 import numpy as np
@@ -124,9 +125,14 @@ pcsmc_controller:
       q_cutoff_hz: 30.0
 """
 #: realtime at 500 Hz vs the lockstep run of the same configuration (documented in docs/nodes.md):
-#: end point within RT_TRACK_TOL_M of the lockstep end point at the same time since the first
-#: sample, and within RT_FINAL_TOL_M of the target at the end.
-RT_TRACK_TOL_M = 2.5e-4
+#: the end point within RT_EXACT_TOL_M of the lockstep end point at the same time since the first
+#: sample when the run had no deadline miss and no overrun (it is then the lockstep loop), else
+#: within RT_TRACK_TOL_M + RT_PER_MISS_M per missed or overrun period (a period with the previous
+#: input held moves the end point by up to ~0.3 mm during the saturated phases of the move); and
+#: within RT_FINAL_TOL_M of the target at the end.
+RT_EXACT_TOL_M = 5e-5
+RT_TRACK_TOL_M = 1e-3
+RT_PER_MISS_M = 1e-4
 RT_FINAL_TOL_M = 2e-5
 
 
@@ -195,8 +201,17 @@ def test_realtime_500hz_completes_move_within_tolerance_of_lockstep(tmp_path: Pa
         f"max |e_rt| = {np.max(np.abs(e_rt)):.3e}, max |e_ls| = {np.max(np.abs(e_ls)):.3e}, "
         f"final error {abs(y[-1] - 0.005):.3e} m; {log.splitlines()[-1][-220:]}"
     )
-    assert dev <= RT_TRACK_TOL_M, log
-    assert abs(y[-1] - 0.005) <= RT_FINAL_TOL_M, log
+    stats = dict(re.findall(r"(\w+) ([-\d.e+]+)(?:,|$)", log.splitlines()[-1].split("):", 1)[1]))
+    late = float(stats["deadline_misses"]) + float(stats["overruns"])
+    tol = RT_EXACT_TOL_M if late == 0 else RT_TRACK_TOL_M + RT_PER_MISS_M * late
+    if dev > tol:  # keep the data of a failed run for inspection
+        import json
+
+        dump = {str(k): [*col.states[k][:2], *col.commands.get(k, ())] for k in stamps}
+        (tmp_path / "realtime_states.json").write_text(json.dumps(dump))
+    assert dev <= tol, f"deviation {dev:.3e} m > {tol:.3e} m; {stats}; data in {tmp_path}"
+    assert float(stats["ticks"]) + float(stats["overruns"]) >= 145  # 151 periods in 0.3 s
+    assert abs(y[-1] - 0.005) <= RT_FINAL_TOL_M, f"final error {y[-1] - 0.005:.3e} m; {stats}"
     answered = sum(1 for s in stamps if s in col.commands)
     assert answered >= 0.9 * len(stamps)
     assert "deadline_misses" in log and "latency_p50_ms" in log
@@ -227,6 +242,12 @@ def test_goal_replans_mid_move(tmp_path: Path) -> None:
             assert ok and stage.returncode == 0, procs.log("stage_simulator")
             col.spin_until(lambda: False, 0.5)
             tlog = procs.log("trajectory_generator")
+            # later sets over DDS: refused with the parameter and its range, or applied
+            r = col.set_remote_parameter("/pcsmc_controller", "lambda_end", 0.0)
+            assert not r.successful
+            assert "lambda_end = 0.0: expected a finite value in (0, 100000] [rad/s]" in r.reason
+            r = col.set_remote_parameter("/trajectory_generator", "alpha", 0.8)
+            assert r.successful, r.reason
     finally:
         col.close()
     stamps = sorted(col.refs)

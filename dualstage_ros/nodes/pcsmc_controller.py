@@ -12,8 +12,9 @@ Pairing (parameter ``loop_mode``; named so because ``mode`` is the core's ``dual
   ignored.
 - ``realtime``: every state is answered at once, with the reference sample of the same stamp
   when there is one (the trajectory node publishes on the stage's sample grid, ahead of time),
-  else with the newest reference propagated to the state's stamp (second order:
-  ``r + v dt + a dt^2 / 2``, ``v + a dt``, ``a``); before any reference the command is zero.
+  else with the reference received last propagated to the state's stamp (second order:
+  ``r + v dt + a dt^2 / 2``, ``v + a dt``, ``a``, with ``|dt|`` at most 3 periods: a stale
+  reference is held, not extrapolated); before any reference the command is zero.
   The applied input echoed in ``joint_states.effort`` is handed to the observer, so a late
   command does not corrupt the perturbation estimate.
 
@@ -70,6 +71,8 @@ from ._common import MODES, LocalBus, common_specs, run_nodes, set_rt_priority, 
 __all__ = ["ControllerNodeConfig", "PCSMCControllerNode", "main"]
 
 NODE_NAME = "pcsmc_controller"
+#: realtime: a reference sample is propagated over at most this many periods
+_PROPAGATION_PERIODS = 3
 
 
 @dataclass(frozen=True)
@@ -171,6 +174,7 @@ class PCSMCControllerNode(Node):
         self.steps = 0
         self.republished = 0
         self.propagated = 0  # realtime: states answered with a propagated reference
+        self._prop_limit_s = _PROPAGATION_PERIODS * cfg.period_ns * 1e-9
         self.refused: dict[str, int] = {}
         self._cmd = make_command()
         self._state_msg = make_internals(INTERNAL_LABELS)
@@ -291,7 +295,11 @@ class PCSMCControllerNode(Node):
             if r is None:
                 self._publish(0.0, 0.0, stamp, None)
                 return
+            # bounded: a stale reference (trajectory node stalled or gone) is held, never
+            # extrapolated far (a bang-bang acceleration would run the stage away)
             dt = (stamp - self._ref_stamp) * 1e-9
+            lim = self._prop_limit_s
+            dt = lim if dt > lim else (-lim if dt < -lim else dt)
             acc = r.acceleration
             ref = RefSample(
                 r.position + (r.velocity + 0.5 * acc * dt) * dt, r.velocity + acc * dt, acc
@@ -316,10 +324,11 @@ class PCSMCControllerNode(Node):
             return
         if not self.lockstep:
             # keep the samples by stamp (a state with that stamp uses its sample as is) and the
-            # newest one (propagated to a state stamp without a sample)
-            if stamp >= self._ref_stamp:
-                self._ref_stamp = stamp
-                self._ref = ref
+            # one received last (propagated to a state stamp without a sample; the last received,
+            # not the latest stamped: a trajectory node that follows the measured state during a
+            # loop outage publishes older stamps)
+            self._ref_stamp = stamp
+            self._ref = ref
             if stamp > self._answered:
                 self._refs[stamp] = ref
                 if len(self._refs) > 1000:

@@ -78,6 +78,8 @@ __all__ = ["LatencyHistogram", "StageHostConfig", "StageSimulator", "main"]
 
 NODE_NAME = "stage_simulator"
 _OK = CommandCheck.OK
+#: realtime: a command answering a state older than this many periods is stale (not applied)
+_RT_ACCEPT_PERIODS = 10
 
 
 @dataclass(frozen=True)
@@ -267,6 +269,7 @@ class StageSimulator(LifecycleNode):
         self.overruns = 0
         self._idle = 0
         self._ready_checks = 0
+        self._cmd_stamp = -1  # realtime: stamp of the newest command applied
         self.ticks = 0
         self.latency = LatencyHistogram()
         self.stats = LoopStats()
@@ -516,6 +519,16 @@ class StageSimulator(LifecycleNode):
             return
         # realtime
         now = time.monotonic_ns()
+        if stamp is not None and not (
+            self._pub_stamp - _RT_ACCEPT_PERIODS * self.cfg.period_ns <= stamp <= self._pub_stamp
+            and stamp >= self._cmd_stamp
+        ):
+            # answers no state of this run (another loop on the domain, a stale or reordered
+            # sample): never applied
+            self.stale_commands += 1
+            return
+        if stamp is not None:
+            self._cmd_stamp = stamp
         if (stamp is None or stamp == self._pub_stamp) and self._answered != self._pub_stamp:
             self._answered = self._pub_stamp
             lat = now - self._sent_mono
