@@ -128,6 +128,7 @@ def test_minimal_replacement_stage_process(
     sup: Supervisor, tmp_path: Path, mode: str, rate: float
 ) -> None:
     gains = CONTROLLER_500HZ if rate == 500.0 else CONTROLLER_1KHZ
+    gains = (*gains, "rt_priority:=20")  # SCHED_FIFO where permitted: timing off the shared load
     out = tmp_path / "minimal_stage.json"
     with Probe(DOMAIN) as probe:
         sup.start(
@@ -136,7 +137,9 @@ def test_minimal_replacement_stage_process(
         )
         sup.start(
             "trajectory_generator",
-            node_argv("trajectory_generator", rate=rate, mode=mode, workdir=tmp_path),
+            node_argv(
+                "trajectory_generator", "rt_priority:=20", rate=rate, mode=mode, workdir=tmp_path
+            ),
         )
         sup.start(
             "minimal_stage",
