@@ -388,6 +388,8 @@ def print_table(results: dict[str, Any]) -> None:
     print(f"machine: nproc={m['nproc']} cpu='{m['cpu']}' kernel={m['kernel']}")
     print(f"         python={m['python']} load={m['loadavg']} at {m['date']}")
     for block in results["runs"]:
+        if len(block) <= 1:  # nothing measured at this setting (e.g. --only bag)
+            continue
         rt = block["rt_priority"]
         print(f"\n== scheduling: {'SCHED_FIFO ' + str(rt) if rt else 'normal (SCHED_OTHER)'}")
         bare = block.get("bare")
@@ -500,6 +502,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
 
     lease = rosenv.lease_domain_id(args.domain_id)
+    # this process too (the recorder benchmark runs in it): nothing needs to be sourced
+    rosenv.apply_to_current_process(lease.domain_id)
     results: dict[str, Any] = {"machine": machine(), "seconds": args.seconds, "runs": []}
     priorities = [0] if args.rt_priority <= 0 else [0, args.rt_priority]
     if args.rt_only:
