@@ -245,9 +245,10 @@ def test_realtime_run_completes_with_loop_statistics(tmp_path: Path) -> None:
     assert set(ros) == set(_simulate_json())
     stats = json.loads((tmp_path / "run" / "stats.json").read_text())
     assert stats["mode"] == "realtime" and stats["control_rate_hz"] == 500.0
-    # the stage ticked for about the whole second (overrun ticks of a loaded machine are
-    # skipped by the stage's timer, so a few may be missing)
-    assert stats["stage_summary"]["ticks"] >= 450
+    # the stage's periods cover the whole second: ticks + overruns (periods a late tick
+    # integrated in one go, on a loaded machine)
+    summary = stats["stage_summary"]
+    assert summary["ticks"] + summary.get("overruns", 0.0) >= 495
     assert 0.0 <= stats["deadline_miss_fraction"] <= 1.0
     assert stats["latency_p50_ms"] is not None and stats["latency_p50_ms"] > 0.0
-    assert ros["samples"] >= 0.9 * stats["stage_summary"]["ticks"]
+    assert ros["samples"] >= 0.9 * summary["ticks"]

@@ -179,7 +179,7 @@ def _node_params(
             "exit_when_done": True,
             "autostart": False,
             # lockstep: the stage waits for the recorder's joint_states reader before step 0
-            "wait_for_recorder": bag_dir is not None and sim_time,
+            "wait_for_recorder": bag_dir is not None,
         },
     }
     if bag_dir is not None:
