@@ -632,10 +632,15 @@ class StageSimulator(LifecycleNode):
         wall = (time.monotonic_ns() - self._wall0) * 1e-9 if self._wall0 else 0.0
         self._stop_loop()
         self.done = True
-        # let every subscriber (the recorder) acknowledge the last samples before an exit
-        for pub in (self._pub_js, self._pub_clock):
-            if pub is not None:
-                pub.wait_for_all_acked(Duration(seconds=2.0))
+        # let every subscriber (the recorder) acknowledge the last samples before an exit; only
+        # when there is a reader besides the controller (acks come with the writer's heartbeats:
+        # this can take a good part of a second)
+        if self._pub_js is not None and (
+            self.cfg.wait_for_recorder or self._pub_js.get_subscription_count() > 1
+        ):
+            for pub in (self._pub_js, self._pub_clock):
+                if pub is not None:
+                    pub.wait_for_all_acked(Duration(seconds=2.0))
         s = self.summary()
         text = ", ".join(f"{k} {v:.6g}" for k, v in s.items())
         rate = f", {self.steps / wall:.0f} steps/s" if self.lockstep and wall > 0 else ""
