@@ -12,7 +12,9 @@ activated venv. This module computes the environment the ROS processes need:
   the domain bound on this host, and an exclusive lock file held for the run so that two
   launchers starting at the same moment never pick the same domain);
 - ``RMW_IMPLEMENTATION=rmw_fastrtps_cpp``;
-- ``PYTHONUNBUFFERED=1`` so children's logs are written as they happen.
+- ``PYTHONUNBUFFERED=1`` so children's logs are written as they happen;
+- ``PYTHONPATH`` starting with the directory of the imported ``dualstage_ros`` package, so the
+  children run the same copy as the launcher.
 
 Fast DDS port mapping (RTPS spec defaults): domain ``d`` uses UDP ports
 ``7400 + 250 * d`` (multicast discovery) up to ``7400 + 250 * d + 249`` (unicast, 2 per
@@ -41,6 +43,7 @@ __all__ = [
     "check_domain_id",
     "domain_in_use",
     "lease_domain_id",
+    "package_root",
     "ros_environment",
 ]
 
@@ -191,7 +194,15 @@ def ros_environment(
     env.pop("ROS_LOCALHOST_ONLY", None)  # deprecated in Jazzy; the range above replaces it
     env["RMW_IMPLEMENTATION"] = "rmw_fastrtps_cpp"
     env["PYTHONUNBUFFERED"] = "1"
+    # the children import the same copy of this package as the launcher (a colcon install run
+    # by its path, without its setup script sourced, is not on the default sys.path)
+    env["PYTHONPATH"] = _merge_paths([package_root()], env.get("PYTHONPATH"))
     return env
+
+
+def package_root() -> str:
+    """The directory that holds the imported ``dualstage_ros`` package (its sys.path entry)."""
+    return str(Path(__file__).resolve().parents[1])
 
 
 def apply_to_current_process(domain_id: int) -> dict[str, str]:

@@ -236,6 +236,9 @@ def test_ros_environment_is_self_contained() -> None:
     assert env["RMW_IMPLEMENTATION"] == "rmw_fastrtps_cpp"
     assert env["PYTHONUNBUFFERED"] == "1"
     assert env["PATH"] == "/usr/bin" and base["AMENT_PREFIX_PATH"] == "/opt/other"
+    # children import the launcher's copy of the package
+    root = env["PYTHONPATH"].split(os.pathsep)[0]
+    assert (Path(root) / "dualstage_ros" / "rosenv.py").resolve() == Path(rosenv.__file__).resolve()
 
 
 @pytest.mark.parametrize("bad", [-1, 233, 1000])

@@ -150,3 +150,22 @@ def test_trajectory_generator_starts_and_stops_on_sigint(install: Path, tmp_path
         log = child.log_tail(40)
     assert rc == 0, f"exit {rc}: {log}"
     assert "Traceback" not in log, log
+
+
+def test_installed_launcher_runs_the_nodes(install: Path, tmp_path: Path) -> None:
+    """``<install>/lib/dualstage_ros/dualstage run`` (what ``ros2 run dualstage_ros dualstage
+    run`` starts) runs the loop to the end with the installed configuration."""
+    env = _sourced_env(install)
+    exe = _get_executable_path(env, "dualstage")
+    out = subprocess.run(
+        [exe, "run", "--no-bag", "--quiet", "--out", str(tmp_path / "run"), "--duration", "0.02"],
+        env={**env, "ROS_DOMAIN_ID": ""},  # the launcher picks a free domain itself
+        capture_output=True,
+        text=True,
+        timeout=90,
+        cwd=tmp_path,
+    )
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert "steps per second" in out.stdout
+    run_yaml = (tmp_path / "run" / "run.yaml").read_text()
+    assert "stage_simulator" in run_yaml and "duration_s: 0.02" in run_yaml
