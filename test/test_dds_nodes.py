@@ -48,6 +48,7 @@ def _check_equal(col: Collector, run, period_ns: int) -> None:  # type: ignore[n
     assert np.max(np.abs(yr - run.yr[idx])) <= 1e-9
     # the move really happened (not a trivially equal standstill)
     assert abs(y1[-1] + y2[-1] - 0.005) < 1e-4
+    assert abs(y1[0] + y2[0] - run.yr[0]) < 1e-12  # started at rest at the reference
 
 
 STAGE_LOCKSTEP = {"duration_s": DURATION_S, "exit_when_done": True, "wait_for_recorder": True}
@@ -73,12 +74,40 @@ def test_lockstep_three_processes_equal_offline_simulation(tmp_path: Path) -> No
         col.close()
 
 
-def test_composed_lockstep_equals_offline_simulation(tmp_path: Path) -> None:
-    cfg, run = _reference_run()
+#: variants of the composed run: the package YAML; position-only measurement (empty velocity in
+#: joint_states: the controller estimates it); the stage elsewhere than the trajectory's
+#: configured start, the trajectory started from the measured end point (the same numbers as
+#: simulate() with plant and reference both starting there)
+COMPOSED_VARIANTS = {
+    "yaml": "",
+    "position_only": "stage_simulator:\n  ros__parameters:\n    encoder:\n      velocity: false\n",
+    "start_from_measured": (
+        "stage_simulator:\n  ros__parameters:\n    y1_initial_m: 0.001\n"
+        "trajectory_generator:\n  ros__parameters:\n    start_from_measured: true\n"
+    ),
+}
+
+
+@pytest.mark.parametrize("variant", list(COMPOSED_VARIANTS))
+def test_composed_lockstep_equals_offline_simulation(tmp_path: Path, variant: str) -> None:
+    from dualstage_ros.core.spec import replace_flat
+
+    cfg = load_sim_config(CONFIG)
+    if variant == "position_only":
+        cfg = dataclasses.replace(cfg, plant=replace_flat(cfg.plant, {"encoder.velocity": False}))
+    elif variant == "start_from_measured":
+        traj = dataclasses.replace(cfg.trajectory, start_position_m=0.001)
+        plant = replace_flat(cfg.plant, {"y1_initial_m": 0.001})
+        cfg = dataclasses.replace(cfg, trajectory=traj, plant=plant)
+    cfg = dataclasses.replace(cfg, duration_s=DURATION_S)
+    run = simulate(cfg)
+    extra = tmp_path / "variant.yaml"
+    extra.write_text(COMPOSED_VARIANTS[variant] or "{}\n")
     col = Collector(62)
     try:
         with processes(62, tmp_path) as procs:
-            p = procs.start("composed", node_cmd("composed", STAGE_LOCKSTEP))
+            cmd = [*node_cmd("composed", STAGE_LOCKSTEP), "--params-file", str(extra)]
+            p = procs.start("composed", cmd)
             assert col.spin_until(lambda: p.poll() is not None, 60.0), procs.log("composed")
             assert p.returncode == 0, procs.log("composed")
         _check_equal(col, run, cfg.period_ns)
