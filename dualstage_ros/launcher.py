@@ -247,11 +247,16 @@ class Supervisor:
 
     def stop(self, name: str) -> int | None:
         """Stop one child (SIGINT, then SIGTERM, then SIGKILL); returns its exit code."""
-        return self._stop([self.children[name]]).get(name)
+        return self.stop_many([name]).get(name)
 
     def stop_all(self) -> dict[str, int | None]:
         """Stop every child, the last started first; returns name -> exit code."""
         return self._stop(list(reversed(self.children.values())))
+
+    def stop_many(self, names: list[str]) -> dict[str, int | None]:
+        """Stop the children ``names`` together (each ladder step signals all of them before
+        waiting); returns name -> exit code."""
+        return self._stop([self.children[n] for n in names])
 
     def _stop(self, children: list[Child]) -> dict[str, int | None]:
         for child in children:

@@ -298,32 +298,29 @@ class _Monitor:
     def _on_diag(self, msg: Any) -> None:
         for st in msg.status:
             values = {kv.key: kv.value for kv in st.values}
-            name = str(st.name)
+            name = str(st.name).rstrip("/").split("/")[-1]
             self.statuses[name] = values
-            if name.rstrip("/").split("/")[-1].startswith(STAGE):
+            if name.startswith(STAGE):
                 self.stage_status = values
                 self.windows.append(values)
 
+    def progress_status(self) -> dict[str, str]:
+        """The newest status that tells how far the run is: the stage's, or (while the stage's
+        loop keeps its diagnostics timer from firing) the controller's (``ticks`` = states
+        answered)."""
+        stage = self.stage_status
+        ctrl = self.statuses.get("pcsmc_controller", {})
+
+        def count(d: dict[str, str]) -> float:
+            try:
+                return max(float(d.get("steps", 0) or 0), float(d.get("ticks", 0) or 0))
+            except ValueError:
+                return 0.0
+
+        return stage if count(stage) >= count(ctrl) else ctrl
+
     def spin(self, timeout_s: float) -> None:
         self.executor.spin_once(timeout_sec=timeout_s)
-
-    def subscribed(self, node_name: str, topics: tuple[str, ...]) -> list[str]:
-        """Topics of ``topics`` that ``node_name`` does not subscribe to yet."""
-        missing = []
-        for topic in topics:
-            infos = self.node.get_subscriptions_info_by_topic(topic)
-            if not any(i.node_name == node_name for i in infos):
-                missing.append(topic)
-        return missing
-
-    def published(self, node_name: str, topics: tuple[str, ...]) -> list[str]:
-        """Topics of ``topics`` that ``node_name`` does not publish yet."""
-        missing = []
-        for topic in topics:
-            infos = self.node.get_publishers_info_by_topic(topic)
-            if not any(i.node_name == node_name for i in infos):
-                missing.append(topic)
-        return missing
 
     def service_ready(self) -> bool:
         return bool(self._change.service_is_ready() and self._get.service_is_ready())
@@ -376,6 +373,8 @@ class _Progress:
         self.t0 = time.monotonic()
         self._last = 0.0
         self._shown = False
+        self._prev = (0, 0.0)  # (steps, wall time) of the previous new status
+        self._rate = "    -"
 
     def say(self, text: str) -> None:
         if self.quiet:
@@ -397,10 +396,16 @@ class _Progress:
             ticks = int(float(status.get("ticks", "0")))
         except ValueError:
             return
-        t = max(steps, ticks) * self.plan.cfg.dt
+        k = max(steps, ticks)
+        t = k * self.plan.cfg.dt
         moves = self.plan.move_starts_s
         move = sum(1 for s in moves if s <= t)
-        rate = status.get("loop_rate_hz", "?")
+        k0, t0 = self._prev
+        if k != k0:  # a new status (1 Hz): the step rate since the previous one
+            if now > t0 and k > k0 > 0:
+                self._rate = f"{(k - k0) / (now - t0):5.0f}"
+            self._prev = (k, now)
+        rate = self._rate
         line = (
             f"sim t = {min(t, self.plan.duration_s):7.3f} / {self.plan.duration_s:.3f} s"
             f"  move {move}/{len(moves)}  {rate} steps/s  wall {now - self.t0:6.1f} s"
@@ -586,7 +591,7 @@ def execute(plan: RunPlan, domain_id: int | None, timeout_s: float, quiet: bool)
                     if now - last_cpu > 0.5:
                         cpu.sample(children)
                         last_cpu = now
-                    progress.update(mon.stage_status)
+                    progress.update(mon.progress_status())
                     tick()
                 wall["active_s"] = time.monotonic() - active_start
                 # drain the last diagnostics briefly
@@ -602,7 +607,7 @@ def execute(plan: RunPlan, domain_id: int | None, timeout_s: float, quiet: bool)
                 others = [c.name for c in sup if c.alive() and c.name != RECORDER]
                 for name in others:
                     sup[name].expected_exit = True
-                sup._stop([sup[n] for n in others])
+                sup.stop_many(others)
                 if RECORDER in sup.children:
                     sup[RECORDER].expected_exit = True
                     rc = sup.stop(RECORDER)
