@@ -149,11 +149,15 @@ def test_cli_json_has_the_contract_keys_and_flags_change_the_run() -> None:
     no_obs = json.loads(_simulate("--json", "--no-observer").stdout)
     assert no_obs["max_abs_error_m"] > 3 * base["max_abs_error_m"]
     no_nm = json.loads(_simulate("--json", "--no-null-motion").stdout)
-    assert no_nm["max_abs_fine_m"] > 1.5 * base["max_abs_fine_m"]
+    assert no_nm["max_abs_fine_m"] > 1.25 * base["max_abs_fine_m"]  # 2.0 vs 1.4 um
     ideal = json.loads(_simulate("--json", "--no-perturbation").stdout)
     assert ideal["max_abs_error_m"] < base["max_abs_error_m"]
     coarse = json.loads(_simulate("--json", "--coarse-only").stdout)
-    assert coarse["max_abs_error_m"] > 3 * base["max_abs_error_m"]  # no fast fine correction
+    # no fast fine correction: with the period-average feedforward the coarse-only peak during
+    # the move is small too (1.1 vs 1.9 um), but it keeps 3x the error after the move and settles
+    # to 1 um only 66 ms after the reference ends (dual stage: at once)
+    assert coarse["max_abs_error_after_m"] > 2.5 * base["max_abs_error_after_m"]
+    assert coarse["settle_time_s"] > base["settle_time_s"] + 0.02
     short = json.loads(_simulate("--json", "--target", "0.001").stdout)
     assert short["t_final_s"] < base["t_final_s"]
 

@@ -218,3 +218,49 @@ def test_detect_move_on_a_replanned_queue_from_the_real_generator() -> None:
     assert abs(mv.t_switch_s - replanned.t_switch) < 2e-6
     assert mv.moves == 2  # the dwell separates two moves
     assert mv.alpha == pytest.approx(0.9, rel=1e-9)
+
+
+@pytest.mark.parametrize("offset", [0.0, 0.13, 0.5, 0.77, 0.999])
+def test_detect_move_with_period_average_acceleration(offset: float) -> None:
+    """The reference of the simulator and the nodes carries the period-average acceleration
+    ``(v_{k+1} - v_k) / h`` (``average_period_s``): the periods holding the start, the switch and
+    the end blend two phases, yet the detector still finds the times to well below a period
+    (without the blend handling the switch and the end fall on the sample grid)."""
+    from dualstage_ros.core.trajectory import ReferenceGenerator, TrajectoryConfig
+
+    model = StageModel(A, B)
+    h = 1e-3
+    t_move = (3.0 + offset) * h  # the move starts inside the 4th period
+    cfg = TrajectoryConfig(alpha=0.9, targets_m=(0.005,))
+    gen = ReferenceGenerator(model, cfg, t0=t_move, average_period_s=h)
+    t = np.arange(120) * h
+    pos, vel, acc = gen.sample_array(t)
+    np.testing.assert_allclose(acc[:-1], np.diff(vel) / h, rtol=0.0, atol=1e-9)
+    mv = detect_move(_run(t, np.zeros(t.size), yr=pos, vr=vel, ar=acc), model)
+    (seg,) = gen.segments
+    assert mv.moves == 1
+    assert abs(mv.t_start_s - seg.t_start) < 0.01 * h
+    assert abs(mv.t_switch_s - seg.t_switch) < 0.02 * h
+    assert abs(mv.t_final_s - seg.t_final) < 0.02 * h
+    assert mv.alpha == pytest.approx(0.9, rel=1e-3)
+
+
+def test_detect_move_period_average_on_a_replanned_queue() -> None:
+    """The re-planned queue of the test above, with the period-average acceleration."""
+    from dualstage_ros.core.trajectory import ReferenceGenerator, TrajectoryConfig
+
+    model = StageModel(A, B)
+    h = 5e-4
+    cfg = TrajectoryConfig(alpha=0.9, targets_m=(0.005,))
+    gen = ReferenceGenerator(model, cfg, average_period_s=h)
+    assert gen.set_goal(0.002, 0.01).ok
+    gen.queue_target(-0.001, dwell_s=0.02)
+    t = np.arange(0, gen.end_time + 0.05, h)
+    pos, vel, acc = gen.sample_array(t)
+    mv = detect_move(_run(t, np.zeros(t.size), yr=pos, vr=vel, ar=acc), model)
+    assert abs(mv.t_start_s - gen.segments[0].t_start) < 1e-9
+    assert abs(mv.t_final_s - gen.end_time) < 0.02 * h
+    replanned = next(s for s in gen.segments if s.target == 0.002)
+    assert abs(mv.t_switch_s - replanned.t_switch) < 0.02 * h
+    assert mv.moves == 2
+    assert mv.alpha == pytest.approx(0.9, rel=1e-6)

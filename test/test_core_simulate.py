@@ -57,7 +57,7 @@ def test_loop_order_is_measure_reference_controller_plant() -> None:
     cfg = _cfg(duration_s=0.03)
     run = simulate(cfg)
     plant = DualStagePlant(cfg.plant, cfg.dt)
-    ref = ReferenceGenerator(cfg.nominal.coarse, cfg.trajectory, t0=0.0)
+    ref = ReferenceGenerator(cfg.nominal.coarse, cfg.trajectory, t0=0.0, average_period_s=cfg.dt)
     ctrl = PCSMCController(cfg.nominal, cfg.controller, cfg.dt)
     for k in range(len(run)):
         t_k = k * cfg.period_ns * 1e-9
@@ -65,7 +65,12 @@ def test_loop_order_is_measure_reference_controller_plant() -> None:
         r = ref.sample(t_k)
         out = ctrl.step(m.y1, m.y2, m.v1, m.v2, r)
         plant.step(*out.u)
-        assert (m.y1, m.y2, r.position) == (run.y1[k], run.y2[k], run.yr[k])
+        assert (m.y1, m.y2, r.position, r.acceleration) == (
+            run.y1[k],
+            run.y2[k],
+            run.yr[k],
+            run.ar[k],
+        )
         assert out.u == (run.u[k, 0], run.u[k, 1])
         assert out.internals == tuple(run.internals[k])  # type: ignore[index]
     assert run.internal_labels == PCSMCController.INTERNAL_LABELS
@@ -119,9 +124,15 @@ def test_dual_stage_settles_faster_than_coarse_only_on_a_step() -> None:
 
 
 def test_null_motion_keeps_the_fine_stage_near_neutral_without_hurting_the_end_point() -> None:
-    with_nm = compute_metrics(simulate(_cfg()))
-    without = compute_metrics(simulate(_cfg(controller={"null_motion.enabled": False})))
-    assert with_nm.max_abs_fine_m < 0.65 * without.max_abs_fine_m
+    run_nm = simulate(_cfg())
+    run_without = simulate(_cfg(controller={"null_motion.enabled": False}))
+    with_nm, without = compute_metrics(run_nm), compute_metrics(run_without)
+    # with the period-average feedforward the switch no longer kicks the fine stage (max 9.6 ->
+    # 2.0 um without null motion): null motion still halves its RMS offset from neutral
+    rms_nm = float(np.sqrt(np.mean(run_nm.y2**2)))
+    rms_without = float(np.sqrt(np.mean(run_without.y2**2)))
+    assert rms_nm < 0.65 * rms_without
+    assert with_nm.max_abs_fine_m < 0.8 * without.max_abs_fine_m
     assert with_nm.max_abs_error_m < 1.2 * without.max_abs_error_m
     assert with_nm.rms_error_m == pytest.approx(without.rms_error_m, rel=0.2)
     assert with_nm.control_effort == pytest.approx(without.control_effort, rel=0.05)

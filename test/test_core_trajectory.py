@@ -617,3 +617,151 @@ def test_bad_runtime_inputs() -> None:
     # integer and numpy scalars are fine
     assert gen.sample(0).position == 0.0
     assert gen.sample(np.float64(1.0)).position == XF
+
+
+# ---------------------------------------------------------------------------------------------
+# period-average acceleration (average_period_s)
+
+
+def _velocity_forward(gen: ReferenceGenerator, t: np.ndarray) -> np.ndarray:
+    """Velocity of the generator's single rest-to-rest move, propagated forward from rest with
+    the test-side exact arc (no use of the module's backward second arc)."""
+    (seg,) = gen.segments
+    a, b = COARSE.a, COARSE.b
+    c1, c2 = b * seg.u_first, b * seg.u_second
+    tau1 = np.clip(t - seg.t_start, 0.0, seg.t_switch - seg.t_start)
+    _, v1 = arc_exact(a, c1, 0.0, 0.0, tau1)
+    _, vs = arc_exact(a, c1, 0.0, 0.0, seg.t_switch - seg.t_start)
+    _, v2 = arc_exact(a, c2, 0.0, vs, np.clip(t - seg.t_switch, 0.0, None))
+    return np.where(t < seg.t_switch, v1, np.where(t < seg.t_final, v2, 0.0))
+
+
+@pytest.mark.parametrize("period", [1e-3, 2e-4, 333333e-9])
+def test_period_average_acceleration_is_velocity_difference(period: float) -> None:
+    """``average_period_s = T``: the acceleration is ``(v(t + T) - v(t)) / T`` with ``v`` from an
+    independent forward propagation, and equals the numerical mean of the instantaneous
+    acceleration over ``[t, t + T]`` (also for periods straddling the start, switch and end);
+    position and velocity are unchanged; scalar and array paths agree."""
+    inst = ReferenceGenerator(COARSE, TrajectoryConfig())
+    avg = ReferenceGenerator(COARSE, TrajectoryConfig(), average_period_s=period)
+    (seg,) = avg.segments
+    t = np.concatenate(
+        [
+            np.arange(-3, round(avg.end_time / period) + 3) * period,
+            [seg.t_switch - 0.5 * period, seg.t_final - 0.3 * period, -0.7 * period],
+        ]
+    )
+    v_ind = _velocity_forward(avg, t)
+    v_next = _velocity_forward(avg, t + period)
+    expect = (v_next - v_ind) / period
+    got = np.array([avg.sample(float(x)).acceleration for x in t])
+    # 1e-12 m/s of velocity rounding becomes 1e-12 / T of acceleration
+    assert_allclose(got, expect, rtol=0.0, atol=1e-12 / period)
+    assert np.max(np.abs(got)) > 0.8 * 0.9 * COARSE.b  # not trivially zero
+    # mean of the instantaneous acceleration over the period (fine midpoint rule)
+    n = 4000
+    frac = (np.arange(n) + 0.5) / n
+    for x in [*t[:: max(1, len(t) // 40)].tolist(), seg.t_switch - 0.5 * period]:
+        mean = float(np.mean(inst.sample_array(x + frac * period)[2]))
+        assert abs(avg.sample(x).acceleration - mean) < 2e-3 * COARSE.b, x
+    p_i, v_i, _ = inst.sample_array(t)
+    p_a, v_a, a_a = avg.sample_array(t)
+    assert np.array_equal(p_i, p_a) and np.array_equal(v_i, v_a)
+    assert_allclose(a_a, got, rtol=0.0, atol=1e-12 / period)
+
+
+def test_period_average_equals_instantaneous_away_from_the_switch() -> None:
+    """Inside one arc the average over ``[t, t + T]`` is the instantaneous acceleration at the
+    mid-period (to O(a^2 T^2)) and at ``t`` to within ``a T`` relative; only the periods that
+    contain the start, the switch or the end differ by more (there by up to the full jump)."""
+    period = 1e-3
+    inst = ReferenceGenerator(COARSE, TrajectoryConfig())
+    avg = ReferenceGenerator(COARSE, TrajectoryConfig(), average_period_s=period)
+    (seg,) = avg.segments
+    t = np.arange(0, round(avg.end_time / period) + 5) * period
+    a_avg = avg.sample_array(t)[2]
+    a_now = inst.sample_array(t)[2]
+    a_mid = inst.sample_array(t + 0.5 * period)[2]
+    events = (seg.t_start, seg.t_switch, seg.t_final)
+    away = np.array([not any(x - 1e-12 < e < x + period + 1e-12 for e in events) for x in t])
+    assert away.sum() > 30 and (~away).sum() >= 2
+    assert_allclose(a_avg[away], a_mid[away], rtol=1e-6, atol=1e-9)
+    assert np.all(np.abs(a_avg[away] - a_now[away]) <= COARSE.a * period * np.abs(a_now[away]))
+    # the period holding the switch: in between the two arcs' values, far from both samples
+    k = int(np.searchsorted(t, seg.t_switch)) - 1
+    assert min(a_now[k], a_now[k + 1]) < a_avg[k] < max(a_now[k], a_now[k + 1])
+    assert abs(a_avg[k] - a_now[k]) > 0.1 * COARSE.b
+    # default: instantaneous, the samples of the generator without the option
+    assert np.array_equal(ReferenceGenerator(COARSE, TrajectoryConfig()).sample_array(t)[2], a_now)
+
+
+def test_period_average_after_replan_restart_and_before_start() -> None:
+    """The average follows the timeline: a move starting inside the period, a re-plan
+    (set_goal) and a measured restart (restart_from) give ``(v(t + T) - v(t)) / T`` of the
+    generator's own velocity."""
+    period = 1e-3
+    gen = ReferenceGenerator(
+        COARSE,
+        TrajectoryConfig(targets_m=(0.004, 0.001), dwell_s=0.0105),
+        t0=0.0004,
+        average_period_s=period,
+    )
+    assert gen.set_goal(-0.002, 0.0201).ok
+    t = np.concatenate([np.linspace(-0.002, gen.end_time + 0.002, 301), [0.0194, 0.0201]])
+    v_now = np.array([gen.sample(float(x)).velocity for x in t])
+    v_next = np.array([gen.sample(float(x) + period).velocity for x in t])
+    got = np.array([gen.sample(float(x)).acceleration for x in t])
+    assert_allclose(got, (v_next - v_now) / period, rtol=0.0, atol=1e-15)
+    assert gen.sample(-0.0001).acceleration > 0.0  # the move starts within the period
+    assert_allclose(gen.sample_array(t)[2], got, rtol=0.0, atol=1e-9)
+    gen.restart_from(0.003, 0.02, 0.05)
+    t2 = np.linspace(0.049, gen.end_time + 0.001, 101)
+    v_now = np.array([gen.sample(float(x)).velocity for x in t2])
+    v_next = np.array([gen.sample(float(x) + period).velocity for x in t2])
+    got = np.array([gen.sample(float(x)).acceleration for x in t2])
+    assert_allclose(got, (v_next - v_now) / period, rtol=0.0, atol=1e-15)
+    assert_allclose(gen.sample_array(t2)[2], got, rtol=0.0, atol=1e-9)
+
+
+@pytest.mark.parametrize("bad", [-1e-3, math.nan, math.inf, "1e-3", True, None])
+def test_bad_average_period(bad: object) -> None:
+    with pytest.raises(ConfigurationError, match="average_period_s"):
+        ReferenceGenerator(COARSE, TrajectoryConfig(), average_period_s=bad)  # type: ignore[arg-type]
+
+
+def test_period_average_feedforward_in_simulate_at_1khz(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Closed loop (``simulate``, package-like configuration at 1 kHz, perturbed plant): the
+    period-average acceleration the simulator now feeds forward against the instantaneous one
+    (the same simulate() with the generator forced to ``average_period_s = 0``). The switch
+    inside a period made the stiff end-point loop correct with saturated inputs (~25 um, ~15 %
+    saturated); the average removes that."""
+    import dataclasses
+
+    import dualstage_ros.core.simulate as sim
+    from dualstage_ros.core.metrics import compute_metrics
+    from dualstage_ros.core.spec import replace_flat
+
+    base = sim.SimConfig()
+    cfg = dataclasses.replace(
+        base,
+        control_rate_hz=1000.0,
+        controller=replace_flat(base.controller, {"observer.q_cutoff_hz": 300.0}),
+    )
+    run_avg = sim.simulate(cfg)
+    dt = cfg.dt
+    assert_allclose(run_avg.ar[:-1], np.diff(run_avg.vr) / dt, rtol=0.0, atol=1e-9)
+
+    class Instantaneous(ReferenceGenerator):
+        def __init__(self, *args: Any, **kw: Any) -> None:
+            kw["average_period_s"] = 0.0
+            super().__init__(*args, **kw)
+
+    monkeypatch.setattr(sim, "ReferenceGenerator", Instantaneous)
+    run_inst = sim.simulate(cfg)
+    m_avg = compute_metrics(run_avg, cfg.settle_tolerance_m)
+    m_inst = compute_metrics(run_inst, cfg.settle_tolerance_m)
+    e_avg, e_inst = m_avg.max_abs_error_m, m_inst.max_abs_error_m
+    s_avg, s_inst = m_avg.saturation_fraction, m_inst.saturation_fraction
+    assert e_inst > 15e-6 and s_inst > 0.08  # the problem is there without the average
+    assert e_avg < 0.25 * e_inst and e_avg < 6e-6
+    assert s_avg <= 0.2 * s_inst and s_avg < 0.01

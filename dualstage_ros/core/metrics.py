@@ -154,6 +154,18 @@ def _rel_eps(x: FloatArray) -> float:
     return 1e-9 * peak + 1e-15
 
 
+def _is_average(t: FloatArray, vr: FloatArray, ar: FloatArray, k: int) -> bool:
+    """Whether ``ar[k]`` is the average acceleration of the period that starts at sample ``k``:
+    ``ar_k (t_{k+1} - t_k) = v_{k+1} - v_k`` to 1e-7 (an instantaneous sample misses it by
+    about ``a h / 2`` relative inside an arc, and by the whole jump at a switch)."""
+    if k < 0 or k + 1 >= t.size:
+        return False
+    h = float(t[k + 1] - t[k])
+    dv = float(vr[k + 1] - vr[k])
+    step = abs(float(ar[k])) * h
+    return h > 0.0 and step > 0.0 and abs(float(ar[k]) * h - dv) <= 1e-7 * step
+
+
 def detect_move(run: RunData, model: StageModel | None = None) -> MoveInfo:
     """Detect move timing from the reference signals alone.
 
@@ -162,13 +174,25 @@ def detect_move(run: RunData, model: StageModel | None = None) -> MoveInfo:
     Sub-sample refinement, all second-order accurate in the sample spacing ``h`` (the profile
     is smooth within a phase):
 
-    - start: ``t_k - v_k / a_k`` at the first active sample (move from rest);
+    - start: ``t_k - v_k / a_k`` at the first active sample (move from rest); when that sample
+      is still at rest (``v_k = 0``, ``a_k != 0``: a move starting at ``t_k``, or a
+      period-average acceleration of a move starting inside ``(t_k, t_{k+1}]``) the same at the
+      next sample, kept within ``[t_k, t_{k+1}]``;
     - switch: intersection of the velocity tangents ``v_k + a_k (t - t_k)`` on both sides of the
       first sign change of ``a_r`` (the velocity peak of a bang-bang move);
     - end: ``t_k - v_k / a_k`` at the last moving sample (velocity reaches 0).
 
-    ``alpha`` is estimated from ``a_r + a v_r = alpha b`` (eq 20 with ``|u| = alpha``) at the
-    first active sample when ``model`` is given, else NaN. With no motion at all every time is
+    Both forms of the reference acceleration are understood: the instantaneous ``a_r(t_k)`` and
+    the period average ``a_k = (v_{k+1} - v_k) / (t_{k+1} - t_k)`` the simulator and the nodes
+    feed forward (``ReferenceGenerator(..., average_period_s=dt)``), recognized per sample by
+    that identity (to 1e-7). With the average, the sample whose period holds an event carries a
+    blend of both phases, so the tangents use the neighbouring pure-phase averages instead: at
+    the switch the blended sample is the one whose ``|a|`` falls short of its neighbour's, and
+    the end is extrapolated with the last full period's average.
+
+    ``alpha`` is estimated from ``a_r + a v_r = alpha b`` (eq 20 with ``|u| = alpha``; with a
+    period average ``v_r`` is the period's mean ``(v_k + v_{k+1}) / 2``) at the first moving
+    sample of the move when ``model`` is given, else NaN. With no motion at all every time is
     that of the first sample.
     """
     n = len(run)
@@ -186,15 +210,29 @@ def detect_move(run: RunData, model: StageModel | None = None) -> MoveInfo:
         return MoveInfo(t0, t0, t0, math.nan, 0)
     k0 = int(idx[0])
     t_start = float(t[k0])
+    ka = k0  # sample for alpha
     if moving[k0] and abs(ar[k0]) > ea and vr[k0] * ar[k0] > 0.0:
         prev = float(t[k0 - 1]) if k0 > 0 else -math.inf
         t_start = max(prev, t_start - float(vr[k0] / ar[k0]))
+    elif (
+        moving[k0]
+        and abs(vr[k0]) <= ev
+        and k0 + 1 < n
+        and moving[k0 + 1]
+        and vr[k0 + 1] * ar[k0 + 1] > 0.0
+    ):
+        ka = k0 + 1
+        ts0 = float(t[ka]) - float(vr[ka] / ar[ka])
+        t_start = min(max(ts0, float(t[k0])), float(t[ka]))
     # end: last active sample
     k1 = int(idx[-1])
     t_final = float(t[k1])
     if moving[k1] and abs(ar[k1]) > ea and vr[k1] * ar[k1] < 0.0:
         nxt = float(t[k1 + 1]) if k1 + 1 < n else math.inf
-        t_final = min(nxt, t_final - float(vr[k1] / ar[k1]))
+        slope = float(ar[k1])
+        if _is_average(t, vr, ar, k1) and k1 > 0 and moving[k1 - 1] and vr[k1 - 1] * ar[k1 - 1] < 0:
+            slope = float(ar[k1 - 1])  # the last full period's average (ar[k1] ends at rest)
+        t_final = min(nxt, t_final - float(vr[k1]) / slope)
     # switch: first sign change of the acceleration among moving samples after the start
     t_switch = t_start
     mv = np.flatnonzero(moving)
@@ -203,18 +241,30 @@ def detect_move(run: RunData, model: StageModel | None = None) -> MoveInfo:
         change = np.flatnonzero((sgn[1:] * sgn[:-1] < 0.0) & (np.diff(mv) == 1))
         if change.size:
             i = int(mv[change[0]])
-            j = i + 1
-            da = float(ar[i] - ar[j])
+            p, q, a1, a2 = i, i + 1, float(ar[i]), float(ar[i + 1])
+            if _is_average(t, vr, ar, i):  # one of i, i + 1 blends both arcs (docstring)
+                ok_i = i > 0 and moving[i - 1] and ar[i - 1] * ar[i] > 0.0
+                ok_j = i + 2 < n and moving[i + 2] and ar[i + 2] * ar[i + 1] > 0.0
+                short_i = abs(ar[i - 1]) - abs(ar[i]) if ok_i else -math.inf
+                short_j = abs(ar[i + 2]) - abs(ar[i + 1]) if ok_j else -math.inf
+                if ok_i and short_i >= short_j:
+                    a1 = float(ar[i - 1])
+                elif ok_j:
+                    p, q, a1, a2 = i + 1, i + 2, float(ar[i]), float(ar[i + 2])
+            da = a1 - a2
             if da != 0.0:
-                ts = (float(vr[j] - vr[i]) + float(ar[i] * t[i]) - float(ar[j] * t[j])) / da
-                t_switch = min(max(ts, float(t[i])), float(t[j]))
+                ts = (float(vr[q] - vr[p]) + a1 * float(t[p]) - a2 * float(t[q])) / da
+                t_switch = min(max(ts, float(t[p])), float(t[q]))
             else:
-                t_switch = float(t[j])
+                t_switch = float(t[q])
     else:
         t_switch = t_final
     alpha = math.nan
-    if model is not None and moving[k0]:
-        alpha = abs(float(ar[k0] + model.a * vr[k0])) / model.b
+    if model is not None and moving[ka]:
+        v_mean = float(vr[ka])
+        if _is_average(t, vr, ar, ka):
+            v_mean = 0.5 * (v_mean + float(vr[ka + 1]))
+        alpha = abs(float(ar[ka]) + model.a * v_mean) / model.b
     moves = int(np.count_nonzero(np.diff(active.astype(np.int8)) == 1) + (1 if active[0] else 0))
     return MoveInfo(t_start, t_switch, t_final, alpha, moves)
 

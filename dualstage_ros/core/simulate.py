@@ -8,7 +8,11 @@ The loop is the one the ROS lockstep nodes run, so a ROS run equals :func:`simul
 - at every ``k``, in this order: ``m_k = plant.measure()`` (the stage publishes ``joint_states``
   stamped ``t_k``) -> ``r_k = reference.sample(t_k)`` (the trajectory node answers ``/clock``)
   -> ``out_k = controller.step(m_k, r_k)`` -> ``plant.step(*out_k.u)`` (the stage applies the
-  command over ``[t_k, t_k+1)``).
+  command over ``[t_k, t_k+1)``);
+- the reference acceleration fed forward is the period average over the interval the command is
+  held on, ``a_k = (v_r(t_k + dt) - v_r(t_k)) / dt`` (``ReferenceGenerator(...,
+  average_period_s=dt)``, built the same way by the sweep and the trajectory node), not the
+  instantaneous bang-bang value at ``t_k`` (docs/controller.md, ``ref_next``).
 
 Initial state: the plant's ``y1_initial_m``, ``y2_initial_m`` at rest (as the stage node's
 simulated driver; to start elsewhere set them and the trajectory's ``start_position_m``
@@ -114,7 +118,7 @@ def simulate(cfg: SimConfig) -> RunData:
             raise ConfigurationError("trajectory.targets_m: a step reference needs a target [m]")
         ref = _StepReference(cfg.trajectory.targets_m[0])
     else:
-        ref = ReferenceGenerator(cfg.nominal.coarse, cfg.trajectory, t0=0.0)
+        ref = ReferenceGenerator(cfg.nominal.coarse, cfg.trajectory, t0=0.0, average_period_s=dt)
     n = sample_count(cfg, ref.end_time)
     plant = DualStagePlant(cfg.plant, dt)
     ctrl = PCSMCController(cfg.nominal, cfg.controller, dt)

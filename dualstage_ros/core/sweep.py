@@ -240,7 +240,7 @@ def run_sweep(
     bsz = len(plants)
     dt_ns = cfg.period_ns
     dt = dt_ns * 1e-9
-    ref = ReferenceGenerator(cfg.nominal.coarse, cfg.trajectory, t0=0.0)
+    ref = ReferenceGenerator(cfg.nominal.coarse, cfg.trajectory, t0=0.0, average_period_s=dt)
     if cfg.reference == "step":
         raise NotImplementedError("sweep: only the time-optimal reference is supported")
     n = sample_count(cfg, ref.end_time)

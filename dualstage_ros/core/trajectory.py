@@ -396,9 +396,26 @@ class ReferenceGenerator:
     Before the first segment the reference rests at ``config.start_position_m``.
     :meth:`sample` is a pure function of ``t`` and of the calls made so far (never of how often
     or in which order it was sampled).
+
+    ``average_period_s = T`` [s] selects the acceleration of the samples: ``T = 0`` (default)
+    the instantaneous bang-bang acceleration ``a_r(t) = b u(t) - a v_r(t)``; ``T > 0`` (pass
+    the control period) its exact average over the zero-order-hold interval ``[t, t + T]``::
+
+        a_k = (1/T) integral_t^{t+T} a_r(tau) dtau = (v_r(t + T) - v_r(t)) / T
+
+    which is the acceleration an input held over that period must deliver (a switch or the
+    start or end of a move inside the period is then fed forward with the right weight;
+    docs/trajectory.md). Position and velocity are always the values at ``t``.
     """
 
-    def __init__(self, model: StageModel, config: TrajectoryConfig, t0: float = 0.0) -> None:
+    def __init__(
+        self,
+        model: StageModel,
+        config: TrajectoryConfig,
+        t0: float = 0.0,
+        *,
+        average_period_s: float = 0.0,
+    ) -> None:
         if not isinstance(config, TrajectoryConfig):
             raise ConfigurationError(f"config = {config!r}: expected a TrajectoryConfig")
         self.a, self.b = _model(model)
@@ -406,6 +423,13 @@ class ReferenceGenerator:
         self.config = config
         self.alpha = config.alpha
         self.t0 = _real("t0", t0, "s", ConfigurationError)
+        avg = _real("average_period_s", average_period_s, "s", ConfigurationError)
+        if avg < 0.0:
+            raise ConfigurationError(
+                f"average_period_s = {average_period_s!r}: expected a finite value >= 0 [s] "
+                "(0 = instantaneous acceleration)"
+            )
+        self.average_period_s = avg
         self.start_position = config.start_position_m
         self._tl = _Timeline()
         self._frozen_until = self.t0  # time of the last set_goal: history before it is fixed
@@ -441,17 +465,42 @@ class ReferenceGenerator:
         if type(t) is not float or t - t != 0.0:  # not a float, NaN or inf
             t = _real("t", t, "s")
         tl = self._tl
-        i = bisect.bisect_right(tl.valid_from, t) - 1
+        vf = tl.valid_from
+        i = bisect.bisect_right(vf, t) - 1
+        avg = self.average_period_s
+        if avg == 0.0:  # instantaneous acceleration
+            if i < 0:
+                return self._rest
+            p, v, acc = _sample_scalar(tl.segments[i], t)
+            return RefSample(p, v, acc)
         if i < 0:
-            return self._rest
-        p, v, acc = _sample_scalar(tl.segments[i], t)
-        return RefSample(p, v, acc)
+            rest = self._rest
+            p, v = rest.position, rest.velocity
+        else:
+            p, v, _ = _sample_scalar(tl.segments[i], t)
+        t2 = t + avg  # a_k = (v_r(t + T) - v_r(t)) / T
+        j = i
+        if i + 1 < len(vf) and t2 >= vf[i + 1]:
+            j = bisect.bisect_right(vf, t2) - 1
+        v2 = self._rest.velocity if j < 0 else _sample_scalar(tl.segments[j], t2)[1]
+        return RefSample(p, v, (v2 - v) / avg)
 
     def sample_array(self, t: ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """Position [m], velocity [m/s], acceleration [m/s^2] at times ``t`` (any shape)."""
+        """Position [m], velocity [m/s], acceleration [m/s^2] at times ``t`` (any shape); with
+        ``average_period_s = T > 0`` the acceleration is ``(v_r(t + T) - v_r(t)) / T`` (as
+        :meth:`sample`, to the rounding of ``expm1``)."""
         tt = _times(t)
-        pos = np.full(tt.shape, self.start_position)
-        vel = np.zeros(tt.shape)
+        pos, vel, acc = self._sample_array(tt)
+        avg = self.average_period_s
+        if avg > 0.0:
+            vel2 = self._sample_array(tt + avg)[1]
+            acc = (vel2 - vel) / avg
+        return pos, vel, acc
+
+    def _sample_array(self, tt: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Instantaneous position, velocity and acceleration at the checked times ``tt``."""
+        pos = np.full(tt.shape, self._rest.position)
+        vel = np.full(tt.shape, self._rest.velocity)
         acc = np.zeros(tt.shape)
         tl = self._tl
         if not tl.segments:

@@ -1,7 +1,9 @@
 """``trajectory_generator`` node: the time-optimal bang-bang reference (``core.trajectory``).
 
 Publishes ``reference`` (sensor_msgs/JointState: name [endpoint], position [m], velocity [m/s],
-effort = [acceleration m/s^2], stamp = the time the sample is for):
+effort = [acceleration m/s^2], stamp = the time the sample is for). The acceleration is the
+average over the control period that starts at the stamp, ``(v_r(t + dt) - v_r(t)) / dt``
+(``ReferenceGenerator(..., average_period_s=dt)``, as ``core.simulate`` feeds it forward):
 
 - lockstep: once per ``/clock`` tick, stamped with the tick, ``ReferenceGenerator.sample(t_k)``
   (the same tick again re-publishes the same sample: the stage's re-publish after a timeout);
@@ -127,7 +129,7 @@ class TrajectoryGenerator(Node):
         set_rt_priority(self, cfg.rt_priority)
         self.gen: ReferenceGenerator | None = None
         if not cfg.start_from_measured:
-            self.gen = ReferenceGenerator(cfg.nominal.coarse, cfg.trajectory, t0=0.0)
+            self.gen = self._generator(cfg.trajectory, 0.0)
         self._msg = make_reference()
         self._last_stamp: int | None = None
         self._pending_tick: int | None = None
@@ -178,6 +180,14 @@ class TrajectoryGenerator(Node):
         if last is not None and last > t0:  # the newest sample published (ahead of now)
             return (last - t0) * 1e-9
         return (time.time_ns() - t0) * 1e-9
+
+    def _generator(self, traj: TrajectoryConfig, t0: float) -> ReferenceGenerator:
+        """The reference of ``traj`` from ``t0`` [s]; its acceleration is the average over the
+        control period, ``(v_r(t + dt) - v_r(t)) / dt``, as in ``core.simulate``."""
+        cfg = self.cfg
+        return ReferenceGenerator(
+            cfg.nominal.coarse, traj, t0=t0, average_period_s=cfg.period_ns * 1e-9
+        )
 
     def _send(self) -> None:
         """Publish the (refilled) reference, and hand it to a controller in this process."""
@@ -252,7 +262,7 @@ class TrajectoryGenerator(Node):
             y = sample.positions[0] + sample.positions[1]
             traj = dataclasses.replace(self.cfg.trajectory, start_position_m=y)
             t0 = sample.stamp_ns * 1e-9 if self.lockstep else 0.0
-            self.gen = ReferenceGenerator(self.cfg.nominal.coarse, traj, t0=t0)
+            self.gen = self._generator(traj, t0)
             self.get_logger().info(f"starting from the measured end point {y:.9g} m")
         if not self.lockstep and self._t0_ns is None:
             self._t0_ns = sample.stamp_ns
@@ -323,7 +333,7 @@ class TrajectoryGenerator(Node):
         t = self.now_s()
         if self.gen is None:
             traj = dataclasses.replace(self.cfg.trajectory, start_position_m=y, targets_m=())
-            self.gen = ReferenceGenerator(self.cfg.nominal.coarse, traj, t0=t)
+            self.gen = self._generator(traj, t)
         gen = self.gen
         target = gen.final_target
         gen.restart_from(y, v, t)
@@ -363,7 +373,7 @@ class TrajectoryGenerator(Node):
         if start is None:
             return
         traj = dataclasses.replace(cfg.trajectory, start_position_m=start)
-        self.gen = ReferenceGenerator(cfg.nominal.coarse, traj, t0=t)
+        self.gen = self._generator(traj, t)
         self.get_logger().info(f"parameters {', '.join(names)} changed: re-planned from {start} m")
 
 
