@@ -63,8 +63,21 @@ NODE_FIELDS: dict[str, str] = {
 #: ``core.safety.SafetyConfig`` names, added below). The node engineers extend these lists. The
 #: offline simulator ignores them; any other unknown key under a node is an error.
 NODE_ONLY_PARAMETERS: dict[str, tuple[str, ...]] = {
-    "trajectory_generator": ("use_sim_time", "mode", "rt_priority", "start_from_measured"),
-    "pcsmc_controller": ("use_sim_time", "loop_mode", "rt_priority"),
+    "trajectory_generator": (
+        "use_sim_time",
+        "mode",
+        "rt_priority",
+        "start_from_measured",
+        "outage_periods",
+        "wait_for_recorder",
+    ),
+    "pcsmc_controller": (
+        "use_sim_time",
+        "loop_mode",
+        "rt_priority",
+        "watchdog_periods",
+        "wait_for_recorder",
+    ),
     "stage_simulator": (
         "use_sim_time",
         "mode",

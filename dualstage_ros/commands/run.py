@@ -166,7 +166,12 @@ def _node_params(
     """Node-only parameters of a run (beside the core values), by YAML key."""
     sim_time = plan_mode == "lockstep"
     params: dict[str, Any] = {
-        "/**": {"mode": plan_mode, "rt_priority": rt_priority},
+        # wait_for_recorder: every node waits for the recorder's readers before its first message
+        "/**": {
+            "mode": plan_mode,
+            "rt_priority": rt_priority,
+            "wait_for_recorder": bag_dir is not None,
+        },
         # In lockstep the trajectory node and the controller are driven by /clock messages and
         # state stamps, never by their ROS clock; use_sim_time would add one more /clock reader
         # (rclpy's TimeSource) per node: ~30 % of the lockstep step rate. The recorder runs on
@@ -178,8 +183,6 @@ def _node_params(
             "duration_s": duration_s,
             "exit_when_done": True,
             "autostart": False,
-            # lockstep: the stage waits for the recorder's joint_states reader before step 0
-            "wait_for_recorder": bag_dir is not None,
         },
     }
     if bag_dir is not None:

@@ -73,6 +73,33 @@ def common_specs(with_nominal: bool = True) -> dict[str, ParamSpec]:
     return specs
 
 
+def recorder_spec() -> ParamSpec:
+    """``wait_for_recorder``: the launcher sets it (``/**``) when a bag recorder runs."""
+    return node_spec(
+        "wait_for_recorder",
+        False,
+        "a bag recorder reads the contract topics: wait until it is matched before the first "
+        "message (stage: before step 0; trajectory and controller: before their first publish), "
+        "so the bag holds every message",
+    )
+
+
+def wait_for_readers(pub: Any, need: int, timeout_s: float) -> bool:
+    """Block until publisher ``pub`` has ``need`` matched readers, at most ``timeout_s`` [s].
+
+    Used once, before a node's first message: DDS matches each writer/reader pair on its own,
+    so a reader seen in the graph by one node may not yet be matched by another node's writer,
+    and a volatile reliable writer drops what it publishes before the match. Matching runs in
+    the middleware's threads, so polling here does not hold it up. Returns True when matched.
+    """
+    deadline = time.monotonic() + timeout_s
+    while pub.get_subscription_count() < need:
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(0.001)
+    return True
+
+
 def steady_clock() -> Clock:
     """A steady (wall, monotonic) clock for timers that must tick even on sim time."""
     return Clock(clock_type=ClockType.STEADY_TIME)

@@ -66,7 +66,16 @@ from ..core.spec import from_flat
 from ..core.trajectory import RefSample
 from ..diagnostics import DiagnosticsPublisher, LoopStats, NodeHealth, health_status
 from ..params import ParameterGuard, node_spec, prefixed_specs
-from ._common import MODES, LocalBus, common_specs, run_nodes, set_rt_priority, steady_clock
+from ._common import (
+    MODES,
+    LocalBus,
+    common_specs,
+    recorder_spec,
+    run_nodes,
+    set_rt_priority,
+    steady_clock,
+    wait_for_readers,
+)
 
 __all__ = ["ControllerNodeConfig", "PCSMCControllerNode", "main"]
 
@@ -86,6 +95,7 @@ class ControllerNodeConfig:
     stability: StabilityReport
     warning: str
     watchdog_periods: int = 10
+    wait_for_recorder: bool = False
 
 
 def _specs() -> dict[str, Any]:
@@ -106,6 +116,7 @@ def _specs() -> dict[str, Any]:
         lo=1,
         hi=1000,
     )
+    specs["wait_for_recorder"] = recorder_spec()
     return specs
 
 
@@ -130,6 +141,7 @@ def _build(v: Mapping[str, Any]) -> ControllerNodeConfig:
         report,
         text,
         watchdog_periods=int(v["watchdog_periods"]),
+        wait_for_recorder=bool(v["wait_for_recorder"]),
     )
 
 
@@ -194,6 +206,7 @@ class PCSMCControllerNode(Node):
         self._stats = LoopStats()
         self._saturated = 0
         self._held_zero = False  # the watchdog zeroed the command; next valid state resets
+        self._readers_ok = False  # readers matched before the first command (_gate_readers)
         self._refused_reported = 0
         if not self.lockstep:  # checked every half timeout: zero within 1.5x watchdog_periods
             check_ns = cfg.period_ns * max(1, cfg.watchdog_periods // 2)
@@ -221,7 +234,20 @@ class PCSMCControllerNode(Node):
         if stamp is not None and stamp > self._answered:
             self._publish(0.0, 0.0, stamp, None)
 
+    def _gate_readers(self) -> None:
+        """Before the first command: wait until the stage (over DDS) and the recorder match."""
+        self._readers_ok = True
+        rec = int(self.cfg.wait_for_recorder)
+        need = (0 if self._bus is not None else 1) + rec
+        if not (
+            wait_for_readers(self._pub_cmd, need, 5.0)
+            and wait_for_readers(self._pub_state, rec, 5.0)
+        ):
+            self.get_logger().warning("readers of command/controller_state not matched after 5 s")
+
     def _publish(self, u1: float, u2: float, stamp: int, internals: Sequence[float] | None) -> None:
+        if not self._readers_ok:
+            self._gate_readers()
         fill_command(self._cmd, u1, u2, stamp)
         self._send_cmd()
         self._answered = stamp

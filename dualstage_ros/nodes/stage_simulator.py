@@ -72,7 +72,14 @@ from ..core.spec import ParamSpec, flat_specs
 from ..diagnostics import DiagnosticsPublisher, LoopStats, NodeHealth, health_status
 from ..drivers.base import DriverError, StageDriver, load_driver
 from ..params import ParameterGuard, _overrides, node_spec
-from ._common import LocalBus, common_specs, run_nodes, set_rt_priority, steady_clock
+from ._common import (
+    LocalBus,
+    common_specs,
+    recorder_spec,
+    run_nodes,
+    set_rt_priority,
+    steady_clock,
+)
 
 __all__ = ["LatencyHistogram", "StageHostConfig", "StageSimulator", "main"]
 
@@ -167,12 +174,7 @@ def host_specs() -> dict[str, ParamSpec]:
     specs["autostart"] = node_spec(
         "autostart", True, "configure and activate at start-up (no lifecycle manager needed)"
     )
-    specs["wait_for_recorder"] = node_spec(
-        "wait_for_recorder",
-        False,
-        "before the first step also wait for the recorder (one more reader of joint_states, "
-        "reference and command)",
-    )
+    specs["wait_for_recorder"] = recorder_spec()
     specs["wait_for_peers"] = node_spec(
         "wait_for_peers",
         True,

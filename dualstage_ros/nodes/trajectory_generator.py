@@ -53,7 +53,15 @@ from ..core.spec import from_flat
 from ..core.trajectory import ReferenceGenerator, RefSample, TrajectoryConfig
 from ..diagnostics import DiagnosticsPublisher, LoopStats, NodeHealth, health_status
 from ..params import ParameterGuard, node_spec, prefixed_specs
-from ._common import LocalBus, common_specs, run_nodes, set_rt_priority, steady_clock
+from ._common import (
+    LocalBus,
+    common_specs,
+    recorder_spec,
+    run_nodes,
+    set_rt_priority,
+    steady_clock,
+    wait_for_readers,
+)
 
 __all__ = ["TrajectoryGenerator", "TrajectoryNodeConfig", "main"]
 
@@ -70,6 +78,7 @@ class TrajectoryNodeConfig:
     start_from_measured: bool
     rt_priority: int
     outage_periods: int = 50
+    wait_for_recorder: bool = False
 
 
 def _specs() -> dict[str, Any]:
@@ -89,6 +98,7 @@ def _specs() -> dict[str, Any]:
         lo=1,
         hi=100000,
     )
+    specs["wait_for_recorder"] = recorder_spec()
     return specs
 
 
@@ -107,6 +117,7 @@ def _build(v: Mapping[str, Any]) -> TrajectoryNodeConfig:
         bool(v["start_from_measured"]),
         int(v["rt_priority"]),
         outage_periods=int(v["outage_periods"]),
+        wait_for_recorder=bool(v["wait_for_recorder"]),
     )
 
 
@@ -138,6 +149,7 @@ class TrajectoryGenerator(Node):
         self.goals_accepted = 0
         self.goals_refused = 0
         self._pub = self.create_publisher(JointState, "reference", qos.REFERENCE)
+        self._readers_ok = False
         self.create_subscription(Float64, "goal", self._on_goal, qos.GOAL)
         self._state_sub: Any = None
         if cfg.start_from_measured or not self.lockstep:
@@ -191,6 +203,11 @@ class TrajectoryGenerator(Node):
 
     def _send(self) -> None:
         """Publish the (refilled) reference, and hand it to a controller in this process."""
+        if not self._readers_ok:  # first message: the controller and the recorder matched
+            self._readers_ok = True
+            need = (0 if self._bus is not None else 1) + int(self.cfg.wait_for_recorder)
+            if not wait_for_readers(self._pub, need, 5.0):
+                self.get_logger().warning("readers of reference not matched after 5 s")
         self._pub.publish(self._msg)
         if self._bus is not None:
             self._bus.deliver("reference", self._msg)
