@@ -33,7 +33,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -95,46 +95,69 @@ def _set_stamp(stamp: Any, t_ns: int) -> None:
     stamp.sec, stamp.nanosec = divmod(t_ns, 1_000_000_000)
 
 
+@contextlib.contextmanager
+def _bare_node(name: str, rt: int) -> Iterator[tuple[Any, Any]]:
+    """One bare rclpy process: init, a node on an EventsExecutor, SCHED_FIFO ``rt``; Jazzy-style
+    shutdown on exit (Ctrl-C and external shutdown end the role quietly)."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+    from rclpy.experimental import EventsExecutor
+
+    rclpy.init()
+    node = rclpy.create_node(name)
+    ex = EventsExecutor()
+    ex.add_node(node)
+    set_fifo(rt)
+    try:
+        yield node, ex
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def _spin_while_ok(ex: Any) -> None:
+    """Drive the EventsExecutor with spin_once (its spin() busy-loops in these wheels)."""
+    import rclpy
+
+    while rclpy.ok():
+        ex.spin_once(timeout_sec=0.1)
+
+
 def role_stage(steps: int, warmup: int, rt: int = 0) -> None:
     """Publish /clock + joint_states at step k, step on the command; print a JSON result."""
-    import rclpy
-    from rclpy.experimental import EventsExecutor
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64MultiArray
 
-    rclpy.init()
-    node = rclpy.create_node("bare_stage")
-    ex = EventsExecutor()
-    ex.add_node(node)
-    set_fifo(rt)
-    clock_pub = node.create_publisher(Clock, "/clock", _qos())
-    js_pub = node.create_publisher(JointState, "joint_states", _qos())
-    st: dict[str, Any] = {"k": 0, "last_pub": 0.0, "t_warm": None, "t_end": None}
-    js = JointState()
-    js.name = ["coarse", "fine"]
-    clk = Clock()
+    with _bare_node("bare_stage", rt) as (node, ex):
+        clock_pub = node.create_publisher(Clock, "/clock", _qos())
+        js_pub = node.create_publisher(JointState, "joint_states", _qos())
+        st: dict[str, Any] = {"k": 0, "last_pub": 0.0, "t_warm": None, "t_end": None}
+        js = JointState()
+        js.name = ["coarse", "fine"]
+        clk = Clock()
 
-    def publish() -> None:
-        t_ns = st["k"] * PERIOD_NS
-        _set_stamp(clk.clock, t_ns)
-        _set_stamp(js.header.stamp, t_ns)
-        js.position = [1e-9 * st["k"], 0.0]
-        clock_pub.publish(clk)
-        js_pub.publish(js)
-        st["last_pub"] = time.perf_counter()
+        def publish() -> None:
+            t_ns = st["k"] * PERIOD_NS
+            _set_stamp(clk.clock, t_ns)
+            _set_stamp(js.header.stamp, t_ns)
+            js.position = [1e-9 * st["k"], 0.0]
+            clock_pub.publish(clk)
+            js_pub.publish(js)
+            st["last_pub"] = time.perf_counter()
 
-    def on_command(msg: Float64MultiArray) -> None:
-        st["k"] += 1
-        if st["k"] == warmup:
-            st["t_warm"] = time.perf_counter()
-        if st["k"] >= warmup + steps:
-            st["t_end"] = time.perf_counter()
-            return
-        publish()
+        def on_command(msg: Float64MultiArray) -> None:
+            st["k"] += 1
+            if st["k"] == warmup:
+                st["t_warm"] = time.perf_counter()
+            if st["k"] >= warmup + steps:
+                st["t_end"] = time.perf_counter()
+                return
+            publish()
 
-    node.create_subscription(Float64MultiArray, "command", on_command, _qos())
-    try:
+        node.create_subscription(Float64MultiArray, "command", on_command, _qos())
         # wait for both peers to be matched, then start; re-publish a lost step 0 (discovery)
         while js_pub.get_subscription_count() < 1 or clock_pub.get_subscription_count() < 1:
             ex.spin_once(timeout_sec=0.05)
@@ -145,96 +168,65 @@ def role_stage(steps: int, warmup: int, rt: int = 0) -> None:
                 publish()
         dt = st["t_end"] - st["t_warm"]
         print(json.dumps({"steps": steps, "elapsed_s": dt, "steps_per_s": steps / dt}), flush=True)
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
 
 
 def role_trajectory(rt: int = 0) -> None:
     """On /clock t_k publish reference stamped t_k."""
-    import rclpy
-    from rclpy.executors import ExternalShutdownException
-    from rclpy.experimental import EventsExecutor
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import JointState
 
-    rclpy.init()
-    node = rclpy.create_node("bare_trajectory")
-    ex = EventsExecutor()
-    ex.add_node(node)
-    set_fifo(rt)
-    pub = node.create_publisher(JointState, "reference", _qos())
-    ref = JointState()
-    ref.name = ["endpoint"]
+    with _bare_node("bare_trajectory", rt) as (node, ex):
+        pub = node.create_publisher(JointState, "reference", _qos())
+        ref = JointState()
+        ref.name = ["endpoint"]
 
-    def on_clock(msg: Clock) -> None:
-        ref.header.stamp = msg.clock
-        t = _stamp_ns(msg.clock) * 1e-9
-        ref.position = [t]
-        ref.velocity = [1.0]
-        ref.effort = [0.0]
-        pub.publish(ref)
+        def on_clock(msg: Clock) -> None:
+            ref.header.stamp = msg.clock
+            t = _stamp_ns(msg.clock) * 1e-9
+            ref.position = [t]
+            ref.velocity = [1.0]
+            ref.effort = [0.0]
+            pub.publish(ref)
 
-    node.create_subscription(Clock, "/clock", on_clock, _qos())
-    try:
-        while rclpy.ok():
-            ex.spin_once(timeout_sec=0.1)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+        node.create_subscription(Clock, "/clock", on_clock, _qos())
+        _spin_while_ok(ex)
 
 
 def role_controller(rt: int = 0) -> None:
     """Pair joint_states and reference by stamp, publish command [u1, u2]."""
-    import rclpy
-    from rclpy.executors import ExternalShutdownException
-    from rclpy.experimental import EventsExecutor
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
-    rclpy.init()
-    node = rclpy.create_node("bare_controller")
-    ex = EventsExecutor()
-    ex.add_node(node)
-    set_fifo(rt)
-    pub = node.create_publisher(Float64MultiArray, "command", _qos())
-    cmd = Float64MultiArray()
-    cmd.layout.dim = [MultiArrayDimension(label="u1,u2", size=2, stride=2)]
-    states: dict[int, float] = {}
-    refs: dict[int, float] = {}
+    with _bare_node("bare_controller", rt) as (node, ex):
+        pub = node.create_publisher(Float64MultiArray, "command", _qos())
+        cmd = Float64MultiArray()
+        cmd.layout.dim = [MultiArrayDimension(label="u1,u2", size=2, stride=2)]
+        states: dict[int, float] = {}
+        refs: dict[int, float] = {}
 
-    def answer(stamp: int) -> None:
-        e = refs.pop(stamp) - states.pop(stamp)
-        cmd.data = [max(-1.0, min(1.0, 100.0 * e)), 0.0]
-        pub.publish(cmd)
-        for d in (states, refs):  # drop stale entries (lost partners)
-            if len(d) > 200:
-                d.clear()
+        def answer(stamp: int) -> None:
+            e = refs.pop(stamp) - states.pop(stamp)
+            cmd.data = [max(-1.0, min(1.0, 100.0 * e)), 0.0]
+            pub.publish(cmd)
+            for d in (states, refs):  # drop stale entries (lost partners)
+                if len(d) > 200:
+                    d.clear()
 
-    def on_state(msg: JointState) -> None:
-        s = _stamp_ns(msg.header.stamp)
-        states[s] = msg.position[0]
-        if s in refs:
-            answer(s)
+        def on_state(msg: JointState) -> None:
+            s = _stamp_ns(msg.header.stamp)
+            states[s] = msg.position[0]
+            if s in refs:
+                answer(s)
 
-    def on_ref(msg: JointState) -> None:
-        s = _stamp_ns(msg.header.stamp)
-        refs[s] = msg.position[0]
-        if s in states:
-            answer(s)
+        def on_ref(msg: JointState) -> None:
+            s = _stamp_ns(msg.header.stamp)
+            refs[s] = msg.position[0]
+            if s in states:
+                answer(s)
 
-    node.create_subscription(JointState, "joint_states", on_state, _qos())
-    node.create_subscription(JointState, "reference", on_ref, _qos())
-    try:
-        while rclpy.ok():
-            ex.spin_once(timeout_sec=0.1)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+        node.create_subscription(JointState, "joint_states", on_state, _qos())
+        node.create_subscription(JointState, "reference", on_ref, _qos())
+        _spin_while_ok(ex)
 
 
 # -- measurements -------------------------------------------------------------------------------
