@@ -31,6 +31,7 @@ __all__ = [
     "COMMAND_LABEL",
     "ENDPOINT_NAME",
     "JOINT_NAMES",
+    "MOVE_START_LABEL",
     "STAMP_LABEL",
     "command_data",
     "command_stamp_ns",
@@ -38,6 +39,7 @@ __all__ = [
     "fill_command",
     "fill_internals",
     "fill_joint_states",
+    "fill_move_start",
     "fill_reference",
     "goal_value",
     "joint_states_to_sample",
@@ -46,7 +48,9 @@ __all__ = [
     "make_goal",
     "make_internals",
     "make_joint_states",
+    "make_move_start",
     "make_reference",
+    "move_start_from_msg",
     "ns_to_time",
     "reference_from_msg",
     "set_stamp",
@@ -57,6 +61,8 @@ JOINT_NAMES: tuple[str, str] = ("coarse", "fine")
 ENDPOINT_NAME = "endpoint"
 COMMAND_LABEL = "u1,u2"
 STAMP_LABEL = "stamp"
+#: ``move_start`` data labels (``layout.dim[0]``); ``layout.dim[1]`` "stamp" = the start time
+MOVE_START_LABEL = "target_m,final_target_m,start_position_m,clean_periods,armed"
 _NS = 1_000_000_000
 
 
@@ -249,6 +255,51 @@ def fill_internals(msg: Float64MultiArray, internals: Sequence[float]) -> None:
     d = msg.data
     for i, x in enumerate(internals):
         d[i] = x
+
+
+# ----------------------------------------------------------------------------- move_start
+def make_move_start() -> Float64MultiArray:
+    """``move_start`` event: dim[0] = :data:`MOVE_START_LABEL` (5 values), dim[1] ``"stamp"``
+    (sec, nanosec) = the time the first move starts (t = 0 of the reference, stage clock)."""
+    msg = Float64MultiArray()
+    msg.layout.dim = [
+        MultiArrayDimension(label=MOVE_START_LABEL, size=5, stride=5),
+        MultiArrayDimension(label=STAMP_LABEL, size=0, stride=0),
+    ]
+    msg.data = array("d", [0.0] * 5)
+    return msg
+
+
+def fill_move_start(
+    msg: Float64MultiArray,
+    stamp_ns: int,
+    target_m: float,
+    final_target_m: float,
+    start_position_m: float,
+    clean_periods: int,
+    armed: bool,
+) -> None:
+    """Fill a ``move_start`` event (targets and start position [m], clean periods seen)."""
+    d = msg.data
+    d[0] = float(target_m)
+    d[1] = float(final_target_m)
+    d[2] = float(start_position_m)
+    d[3] = float(clean_periods)
+    d[4] = 1.0 if armed else 0.0
+    sec, nsec = divmod(int(stamp_ns), _NS)
+    st = msg.layout.dim[1]
+    st.size = sec
+    st.stride = nsec
+
+
+def move_start_from_msg(msg: Float64MultiArray) -> tuple[int, dict[str, float]]:
+    """(start stamp [ns], labelled values) of a ``move_start`` event; raises
+    :class:`InputError` when the stamp is missing."""
+    stamp = command_stamp_ns(msg)
+    if stamp is None:
+        raise InputError("move_start: expected layout.dim[1] 'stamp' (the start time)")
+    labels = msg.layout.dim[0].label.split(",") if msg.layout.dim else []
+    return stamp, {k: float(v) for k, v in zip(labels, msg.data, strict=False)}
 
 
 # ----------------------------------------------------------------------------- goal

@@ -7,7 +7,9 @@ a slow reader (the bag recorder under load) has not acknowledged once ``depth`` 
 exist, so the depth bounds how far the recorder may lag (2000 samples = 0.4 s at 5 kHz lockstep,
 1 s at 2 kHz) before it loses messages; 100 lost blocks of samples under load in composed
 lockstep runs (test/test_dds_run.py). ``goal`` and ``/diagnostics`` are low-rate (depth 10).
-``/clock`` is reliable so that every lockstep tick reaches the trajectory node.
+``/clock`` is reliable so that every lockstep tick reaches the trajectory node. ``move_start``
+(one event per run) is reliable and transient-local: a recorder or a stage that joins later
+still receives it.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ __all__ = [
     "DIAGNOSTICS",
     "GOAL",
     "JOINT_STATES",
+    "MOVE_START",
     "REFERENCE",
     "control_stream",
 ]
@@ -43,3 +46,9 @@ CONTROLLER_STATE = control_stream(2000)
 CLOCK = control_stream(2000)
 GOAL = control_stream(10)
 DIAGNOSTICS = control_stream(10)
+MOVE_START = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)

@@ -14,6 +14,16 @@ stamp order; a stamp seen twice (lockstep re-publish) counts once. For each samp
 - ``controller_state``: likewise by echoed stamp, else the command its controller published
   just before it (delivery to the recorder may reorder topics, publication order does not).
 
+Time axis: relative to the move start. ``t = (stamp - t_start)`` [s] with ``t_start`` the stamp
+of the trajectory generator's ``move_start`` event (the reference's t = 0, on the stage's clock);
+samples before it (the loop arming at rest, realtime) are left out (``info["samples_before_start"]``
+counts them). Without the event: sim-time stamps (lockstep) are kept as they are, wall-clock
+stamps (after 1973) start at the first sample. ``info["move_start_epoch_s"]`` is the origin.
+
+Loop timing (``core.metrics.loop_timing``, over the samples kept): publish time of each state and
+of its first answer (the senders' source timestamps) -> ``info`` keys of
+``core.metrics.LOOP_TIMING_KEYS`` (deadline misses, overruns, latency percentiles).
+
 The topics are looked up under any namespace: ``/ns/joint_states`` is used if no
 ``/joint_states`` exists (the first namespace in sorted order). ``info`` holds ``alpha`` and
 ``control_rate_hz`` from the run configuration stored in the bag (``dualstage_config``) when
@@ -30,13 +40,15 @@ import numpy as np
 import yaml  # type: ignore[import-untyped]
 
 from ..core.errors import InputError
-from ..core.metrics import RunData
+from ..core.metrics import RunData, loop_timing
 from .cdr import decode_float64_multi_array, decode_joint_state
 from .reader import BagMessage, read_bag
 
 __all__ = ["CONTRACT_TOPICS", "config_info", "load_run", "resolve_contract_topics"]
 
-CONTRACT_TOPICS = ("joint_states", "reference", "command", "controller_state")
+CONTRACT_TOPICS = ("joint_states", "reference", "command", "controller_state", "move_start")
+#: a stamp after this [ns] is on the wall clock (epoch), not sim time (~1973)
+_EPOCH_NS = 100_000_000 * 1_000_000_000
 
 
 def resolve_contract_topics(names: Iterable[str]) -> dict[str, str]:
@@ -112,8 +124,13 @@ def load_run(path: str | Path) -> RunData:
     # joint_states / command / controller_state message
     events: list[tuple[int, int, str, Any, int | None]] = []
     labels: tuple[str, ...] = ()
+    move_start: int | None = None
     for order, m in enumerate(msgs):
         kind = by_name[m.topic]
+        if kind == "move_start":
+            if move_start is None:
+                move_start = _echoed_stamp(decode_float64_multi_array(m.data).dims)
+            continue
         if kind == "joint_states":
             js = decode_joint_state(m.data)
             if js.position.shape[0] < 2:
@@ -160,9 +177,13 @@ def load_run(path: str | Path) -> RunData:
     has_commands = any(e[2] == "command" for e in events)
     last_state_k = -1
     last_cmd_k = -1
-    for _pub, _order, kind, payload, echoed in sorted(events, key=lambda e: (e[0], e[1])):
+    state_sent = np.full(n, -1, dtype=np.int64)  # publish time of each state [ns]
+    answer_sent = np.full(n, -1, dtype=np.int64)  # publish time of its first answer [ns]
+    for pub, _order, kind, payload, echoed in sorted(events, key=lambda e: (e[0], e[1])):
         if kind == "joint_states":
             last_state_k = index_of_stamp[int(payload)]
+            if state_sent[last_state_k] < 0:
+                state_sent[last_state_k] = pub
             continue
         k_echo = index_of_stamp.get(echoed) if echoed is not None else None
         data = payload
@@ -171,6 +192,7 @@ def load_run(path: str | Path) -> RunData:
             if k >= 0 and not have_u[k] and data.shape[0] >= 2:
                 u[k] = data[:2]
                 have_u[k] = True
+                answer_sent[k] = pub
             last_cmd_k = k
         elif internals is not None and data.shape[0] == k_int:
             k_prev = last_cmd_k if has_commands else last_state_k
@@ -186,16 +208,42 @@ def load_run(path: str | Path) -> RunData:
     if internals is not None:
         internals = np.nan_to_num(internals, nan=0.0)
     info = config_info(contents.config_yaml)
-    info["samples_with_command"] = float(have_u.sum())
+    # the time axis starts at the move start (module doc)
+    if move_start is not None:
+        origin = int(move_start)
+    elif int(stamps[0]) > _EPOCH_NS:
+        origin = int(stamps[0])
+    else:
+        origin = 0
+    keep = np.flatnonzero(stamps >= origin)
+    if keep.size == 0:
+        raise InputError(
+            f"bag {str(path)!r}: no joint_states sample at or after the move start ({origin} ns)"
+        )
+    s = np.s_[int(keep[0]) :]
+    info["samples_before_start"] = float(keep[0])
+    info["move_start_epoch_s"] = origin * 1e-9
+    info["samples_with_command"] = float(have_u[s].sum())
+    rate = info.get("control_rate_hz")
+    kept = stamps[s]
+    if rate is not None and rate > 0.0:
+        period = round(1e9 / rate)
+    elif kept.size > 1:
+        period = max(1, int(np.median(np.diff(kept))))
+    else:
+        period = 1
+    timing = loop_timing(kept, state_sent[s], answer_sent[s], period)
+    for key, value in timing.to_dict().items():
+        info[key] = float("nan") if value is None else float(value)
     return RunData(
-        t=stamps.astype(np.float64) * 1e-9,
-        y1=np.array([states[int(st)][0] for st in stamps]),
-        y2=np.array([states[int(st)][1] for st in stamps]),
-        yr=yr,
-        vr=vr,
-        ar=ar,
-        u=u,
-        internals=internals,
+        t=(kept - origin).astype(np.float64) * 1e-9,
+        y1=np.array([states[int(st)][0] for st in kept]),
+        y2=np.array([states[int(st)][1] for st in kept]),
+        yr=yr[s],
+        vr=vr[s],
+        ar=ar[s],
+        u=u[s],
+        internals=internals[s] if internals is not None else None,
         internal_labels=labels if internals is not None else (),
         info=info,
     )

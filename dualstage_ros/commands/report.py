@@ -1,7 +1,10 @@
 """``dualstage report PATH [--out DIR] [--json]``: metrics and plots of a recorded run.
 
 PATH is a bag directory or a single ``.mcap`` file with the contract topics (recorded by
-``dualstage run``, by ``bag_recorder`` or by a standard ``ros2 bag record -s mcap``). The run is
+``dualstage run``, by ``bag_recorder`` or by a standard ``ros2 bag record -s mcap``). Times are
+relative to the move start (the ``move_start`` event); the loop's deadline misses, overruns and
+latency percentiles (from the bag's publish times, ``core.metrics.loop_timing``) are added to
+the metrics. The run is
 extracted with :func:`dualstage_ros.bag.load_run`, the metrics computed by
 :func:`dualstage_ros.core.metrics.compute_metrics` with the settling tolerance of the run
 configuration stored in the bag (``dualstage_config``; else the default 1 um), exactly as
@@ -68,7 +71,7 @@ def bag_metrics(
 ) -> tuple[Any, dict[str, Any], Any | None]:
     """(RunData, ``Metrics.to_dict()``, stored SimConfig or None) of the bag at ``path``."""
     from ..bag import load_run
-    from ..core.metrics import compute_metrics
+    from ..core.metrics import compute_metrics, loop_timing_metrics
 
     p = Path(path)
     data = load_run(p)
@@ -77,6 +80,7 @@ def bag_metrics(
     if tol is None:
         tol = float(cfg.settle_tolerance_m) if cfg is not None else 1e-6
     metrics: dict[str, Any] = compute_metrics(data, tol).to_dict()
+    metrics.update(loop_timing_metrics(data.info))
     return data, metrics, cfg
 
 

@@ -118,6 +118,24 @@ def register(subparsers: Any) -> None:
         default=0,
         help="SCHED_FIFO priority 1-99 of the node processes where permitted (default 0: off)",
     )
+    p.add_argument(
+        "--start-when-subscribed",
+        metavar="TOPICS",
+        default="",
+        help="hold the first move until subscribers other than the loop's nodes are matched: "
+        "'topic[:count],...' (e.g. 'joint_states,reference,command' for a ros2 bag record)",
+    )
+    p.add_argument(
+        "--wait-for-start",
+        action="store_true",
+        help="hold the first move until /trajectory_generator/start (std_srvs/Trigger) is called",
+    )
+    p.add_argument(
+        "--arm-periods",
+        metavar="N",
+        type=int,
+        help="realtime: clean consecutive periods before the first move (default: the node's 200)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.set_defaults(func=run)
 
@@ -141,6 +159,7 @@ class RunPlan:
     ready_file: Path  # written by the recorder once it is subscribed
     children: dict[str, list[str]]  # name -> argv, in start order
     rt_priority: int = 0  # SCHED_FIFO priority of the nodes (0 = normal scheduling)
+    start_gate: dict[str, Any] = dataclasses.field(default_factory=dict)  # trajectory params
 
 
 def _resolved_duration(cfg: Any) -> tuple[float, tuple[float, ...]]:
@@ -162,6 +181,7 @@ def _node_params(
     ready_file: Path | None = None,
     config_file: Path | None = None,
     rt_priority: int = 0,
+    start_gate: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Node-only parameters of a run (beside the core values), by YAML key."""
     sim_time = plan_mode == "lockstep"
@@ -176,13 +196,16 @@ def _node_params(
         # state stamps, never by their ROS clock; use_sim_time would add one more /clock reader
         # (rclpy's TimeSource) per node: ~30 % of the lockstep step rate. The recorder runs on
         # sim time (bag log time = sim time, as rosbag2 does with use_sim_time).
-        "trajectory_generator": {"use_sim_time": False},
+        "trajectory_generator": {"use_sim_time": False, **(start_gate or {})},
         # (the controller's ``mode`` is the core's dual|coarse_only: its loop mode is loop_mode)
         "pcsmc_controller": {"use_sim_time": False, "loop_mode": plan_mode},
         "stage_simulator": {
             "duration_s": duration_s,
             "exit_when_done": True,
             "autostart": False,
+            # the trajectory's start gate holds step 0 (lockstep); realtime: duration_s
+            # counts from the move start, so the arming does not shorten the run
+            "wait_for_move_start": True,
         },
     }
     if bag_dir is not None:
@@ -234,6 +257,20 @@ def build_plan(args: argparse.Namespace) -> RunPlan:
     if not 0 <= rt <= 99:
         raise ConfigurationError(f"--rt-priority = {rt}: expected an integer in [0, 99]")
     duration, starts = _resolved_duration(cfg)
+    from ..core.arming import parse_subscriber_list
+
+    gate: dict[str, Any] = {}
+    subs = str(getattr(args, "start_when_subscribed", "") or "")
+    if subs:
+        parse_subscriber_list(subs)  # a bad list is refused before anything starts
+        gate["start_when_subscribed"] = subs
+    if getattr(args, "wait_for_start", False):
+        gate["wait_for_start"] = True
+    arm = getattr(args, "arm_periods", None)
+    if arm is not None:
+        if not 0 <= arm <= 1_000_000:
+            raise ConfigurationError(f"--arm-periods = {arm}: expected an integer in [0, 1000000]")
+        gate["arm_periods"] = int(arm)
     out = Path(args.out) if args.out else Path("runs") / time.strftime("%Y%m%d-%H%M%S")
     out = out.resolve()
     bag_dir = None if args.no_bag else (Path(args.bag).resolve() if args.bag else out / "bag")
@@ -262,6 +299,7 @@ def build_plan(args: argparse.Namespace) -> RunPlan:
         ready_file=ready_file,
         children=children,
         rt_priority=rt,
+        start_gate=gate,
     )
 
 
@@ -492,14 +530,21 @@ def parse_stage_summary(log_text: str) -> dict[str, float]:
     return out
 
 
+def stage_statistics(stage_log: Path) -> dict[str, float]:
+    """The stage's end-of-run statistics (``StageSimulator.summary()``: steps, ticks, deadline
+    misses, overruns, latency percentiles ...). The one place that reads them: today from the
+    stage's ``run done`` log line; when the stage publishes them as ROS data, read them here."""
+    from ..launcher import tail
+
+    return parse_stage_summary(tail(stage_log, lines=400, max_bytes=1 << 20))
+
+
 def _loop_stats(
     mon: _Monitor, plan: RunPlan, cpu: _CpuMeter, active_s: float | None, stage_log: Path
 ) -> dict[str, Any]:
     """Loop timing of the run (the stage's end-of-run summary, its diagnostics windows) and the
     CPU use of each process [% of one core]."""
-    from ..launcher import tail
-
-    summary = parse_stage_summary(tail(stage_log, lines=400, max_bytes=1 << 20))
+    summary = stage_statistics(stage_log)
 
     def num(v: Any) -> float | None:
         try:
@@ -524,6 +569,7 @@ def _loop_stats(
         "achieved_hz": (sum(rates) / len(rates)) if rates else None,
         "deadline_misses": summary.get("deadline_misses"),
         "deadline_miss_fraction": summary.get("deadline_miss_fraction"),
+        "overruns": summary.get("overruns"),
         "latency_p50_ms": num(summary.get("latency_p50_ms")),
         "latency_p99_ms": num(summary.get("latency_p99_ms")),
         "latency_max_ms": num(summary.get("latency_max_ms")),
@@ -657,11 +703,13 @@ def report(plan: RunPlan) -> dict[str, Any] | None:
     if plan.bag_dir is None:
         return None
     from ..bag import load_run
-    from ..core.metrics import compute_metrics
+    from ..core.metrics import compute_metrics, loop_timing_metrics
     from ..plots import plot_run
 
     data = load_run(plan.bag_dir)
     metrics: dict[str, Any] = compute_metrics(data, plan.cfg.settle_tolerance_m).to_dict()
+    # the loop's timing over the move, from the bag (the same numbers as `dualstage report`)
+    metrics.update(loop_timing_metrics(data.info))
     plot_run(data, plan.out_dir, title=_title(plan))
     return metrics
 
@@ -691,6 +739,7 @@ def run(args: argparse.Namespace) -> int:
         plan.ready_file,
         plan.config_file,
         plan.rt_priority,
+        plan.start_gate,
     )
     plan.params_file.write_text(run_yaml(plan.cfg, node_params))
     prefix = "dualstage run"

@@ -112,16 +112,26 @@ _ROWS: tuple[tuple[str, str, float, str], ...] = (
     ("control_effort", "effort sum int u^2 dt", 1.0, "s"),
     ("samples", "samples", 1.0, ""),
 )
+#: loop timing rows (``dualstage run`` / ``report``: from the bag), shown when present
+_TIMING_ROWS: tuple[tuple[str, str, float, str], ...] = (
+    ("deadline_misses", "deadline misses", 1.0, ""),
+    ("deadline_miss_fraction", "deadline misses", 100.0, "%"),
+    ("overruns", "overruns (skipped periods)", 1.0, ""),
+    ("latency_p50_ms", "latency p50", 1.0, "ms"),
+    ("latency_p99_ms", "latency p99", 1.0, "ms"),
+    ("latency_max_ms", "latency max", 1.0, "ms"),
+)
 
 
 def format_table(metrics: dict[str, Any], title: str = "") -> str:
     """Aligned text table of a ``Metrics.to_dict()``."""
     lines = [title] if title else []
-    for key, label, scale, unit in _ROWS:
+    rows = _ROWS + (_TIMING_ROWS if "deadline_misses" in metrics else ())
+    for key, label, scale, unit in rows:
         v = metrics.get(key)
         if v is None:
             text = "n/a" if key != "settle_time_s" else "not settled"
-        elif key == "samples":
+        elif key in ("samples", "deadline_misses", "overruns"):
             text = f"{int(v)}"
         else:
             text = f"{float(v) * scale:.4g}"

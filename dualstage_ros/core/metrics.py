@@ -26,7 +26,17 @@ from numpy.typing import NDArray
 from .errors import InputError
 from .model import StageModel
 
-__all__ = ["Metrics", "MoveInfo", "RunData", "compute_metrics", "detect_move"]
+__all__ = [
+    "LOOP_TIMING_KEYS",
+    "LoopTiming",
+    "Metrics",
+    "MoveInfo",
+    "RunData",
+    "compute_metrics",
+    "detect_move",
+    "loop_timing",
+    "loop_timing_metrics",
+]
 
 FloatArray = NDArray[np.float64]
 
@@ -433,3 +443,111 @@ def compute_metrics(
         rms_u2=math.sqrt(float(np.sum(energy[:, 1])) / duration),
         samples=n,
     )
+
+
+#: keys of :meth:`LoopTiming.to_dict` (added to the metrics JSON of ``dualstage run/report``)
+LOOP_TIMING_KEYS = (
+    "ticks",
+    "deadline_misses",
+    "deadline_miss_fraction",
+    "overruns",
+    "latency_p50_ms",
+    "latency_p99_ms",
+    "latency_max_ms",
+)
+
+
+@dataclass(frozen=True)
+class LoopTiming:
+    """Timing of the loop as recorded (the bag's publish times; see :func:`loop_timing`).
+
+    Attributes:
+        ticks: periods judged (samples after the first).
+        deadline_misses: ticks at which the previous state had no answer yet.
+        deadline_miss_fraction: ``deadline_misses / ticks`` (0 without ticks).
+        overruns: periods the stage skipped (a stamp step of ``n`` periods counts ``n - 1``).
+        latency_p50_ms, latency_p99_ms, latency_max_ms: state -> first answer [ms] (NaN when
+            no state was answered).
+    """
+
+    ticks: int
+    deadline_misses: int
+    deadline_miss_fraction: float
+    overruns: int
+    latency_p50_ms: float
+    latency_p99_ms: float
+    latency_max_ms: float
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict (NaN becomes ``None``)."""
+        out: dict[str, Any] = {}
+        for k, v in asdict(self).items():
+            out[k] = None if isinstance(v, float) and not math.isfinite(v) else v
+        return out
+
+
+def loop_timing(
+    stamps_ns: NDArray[np.int64],
+    state_sent_ns: NDArray[np.int64],
+    answer_sent_ns: NDArray[np.int64],
+    period_ns: int,
+) -> LoopTiming:
+    """Deadline misses, overruns and latency of a recorded loop.
+
+    ``stamps_ns``: the samples' stamps (increasing); ``state_sent_ns``: when each sample was
+    published; ``answer_sent_ns``: when its first answer (the command echoing the stamp) was
+    published, -1 if none; all [ns] on one clock (the senders' source timestamps in the bag).
+    Tick ``k >= 1`` misses its deadline when sample ``k - 1`` was not answered before sample
+    ``k`` was published (what the stage counts at its tick); the overruns are
+    ``sum_k max(0, round((s_k - s_{k-1}) / T) - 1)``; latency = answer - state [ms].
+    """
+    s = np.asarray(stamps_ns, dtype=np.int64)
+    sent = np.asarray(state_sent_ns, dtype=np.int64)
+    ans = np.asarray(answer_sent_ns, dtype=np.int64)
+    n = int(s.shape[0])
+    if sent.shape != (n,) or ans.shape != (n,):
+        raise InputError(
+            f"loop_timing: expected {n} publish times of states and answers, got "
+            f"{sent.shape} and {ans.shape}"
+        )
+    if not (isinstance(period_ns, int) and period_ns > 0):
+        raise InputError(f"loop_timing: period_ns = {period_ns!r}: expected an integer > 0")
+    ticks = max(n - 1, 0)
+    misses = 0
+    overruns = 0
+    if n > 1:
+        prev_ans = ans[:-1]
+        on_time = (prev_ans >= 0) & (prev_ans <= sent[1:])
+        misses = int(np.count_nonzero(~on_time))
+        steps = np.rint(np.diff(s) / period_ns).astype(np.int64)
+        overruns = int(np.sum(np.maximum(steps - 1, 0)))
+    lat = (ans[ans >= 0] - sent[ans >= 0]) * 1e-6
+    if lat.size:
+        p50, p99 = (float(x) for x in np.percentile(lat, [50.0, 99.0]))
+        lmax = float(np.max(lat))
+    else:
+        p50 = p99 = lmax = math.nan
+    return LoopTiming(
+        ticks=ticks,
+        deadline_misses=misses,
+        deadline_miss_fraction=misses / ticks if ticks else 0.0,
+        overruns=overruns,
+        latency_p50_ms=p50,
+        latency_p99_ms=p99,
+        latency_max_ms=lmax,
+    )
+
+
+def loop_timing_metrics(info: Mapping[str, float]) -> dict[str, Any]:
+    """The :data:`LOOP_TIMING_KEYS` of a run's ``info`` (``bag.load_run`` puts them there) as
+    JSON values (integers for the counts, ``None`` for NaN or absent)."""
+    out: dict[str, Any] = {}
+    for key in LOOP_TIMING_KEYS:
+        v = info.get(key)
+        if v is None or not math.isfinite(float(v)):
+            out[key] = None
+        elif key in ("ticks", "deadline_misses", "overruns"):
+            out[key] = int(v)
+        else:
+            out[key] = float(v)
+    return out

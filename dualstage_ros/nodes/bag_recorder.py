@@ -2,8 +2,9 @@
 
 Subscribes (``raw=True``: payloads are never deserialized) to the chosen topics -- by default the
 topic contract (``joint_states``, ``reference``, ``command``, ``controller_state``, ``goal``,
-``/clock``, ``/diagnostics``; relative names resolve in the node's namespace), or every topic with
-``all: true`` -- and hands each message to :class:`dualstage_ros.bag.BagWriter` with
+``move_start`` (transient-local), ``/clock``, ``/diagnostics``; relative names resolve in the
+node's namespace), or every topic with ``all: true`` -- and hands each message to
+:class:`dualstage_ros.bag.BagWriter` with
 
 - log time = receive time on this node's clock (``/clock`` sim time with ``use_sim_time``),
 - publish time = the sender's ``source_timestamp`` (rclpy ``MessageInfo``),
@@ -50,9 +51,13 @@ CONTRACT_TYPES: dict[str, str] = {
     "command": "std_msgs/msg/Float64MultiArray",
     "controller_state": "std_msgs/msg/Float64MultiArray",
     "goal": "std_msgs/msg/Float64",
+    "move_start": "std_msgs/msg/Float64MultiArray",
     "/clock": "rosgraph_msgs/msg/Clock",
     "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
 }
+#: contract topics published transient-local (one event per run): subscribed transient-local
+#: even before their publisher exists, so a message published earlier still reaches the bag
+LATCHED_TOPICS = frozenset({"move_start"})
 
 _SPECS = {
     s.name: s
@@ -257,6 +262,8 @@ class BagRecorder(Node):
         transient = bool(offers) and all(
             o.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for o in offers
         )
+        if not offers and topic.rsplit("/", 1)[-1] in LATCHED_TOPICS:
+            transient = True
         qos = QoSProfile(
             history=HistoryPolicy.KEEP_LAST,
             depth=self._depth,

@@ -30,6 +30,11 @@ state -> command latency is measured per command (the command echoes the state s
 than ``watchdog_periods`` periods without a valid command hold zero input. Hardware drivers
 (``simulated = False``) get each valid command written at once and are read at each tick.
 
+``wait_for_move_start`` (the launcher sets it): the trajectory generator's ``move_start`` event
+(transient-local) gates the run. Lockstep: step 0 waits for it (the trajectory's start gate holds
+the whole loop). Realtime: the loop ticks from activation (the trajectory arms on it), and
+``duration_s`` counts from the event's start stamp, so the run holds the whole move.
+
 Commands that are NaN/inf, of the wrong length or beyond ``command_limit`` are refused (never
 reach the driver): the stage holds zero input and counts the reason. Statistics are logged at
 the end of the run (and at shutdown) and published on ``/diagnostics``.
@@ -57,6 +62,7 @@ from ..conversions import (
     fill_joint_states,
     make_clock,
     make_joint_states,
+    move_start_from_msg,
 )
 from ..core.errors import ConfigurationError, DualStageError
 from ..core.safety import (
@@ -105,6 +111,7 @@ class StageHostConfig:
     rt_priority: int
     safety: SafetyConfig
     driver_params: Mapping[str, Any]
+    wait_for_move_start: bool = False
 
 
 class LatencyHistogram:
@@ -181,6 +188,12 @@ def host_specs() -> dict[str, ParamSpec]:
         "realtime: start ticking only once a controller and a trajectory node are present "
         "(lockstep always waits)",
     )
+    specs["wait_for_move_start"] = node_spec(
+        "wait_for_move_start",
+        False,
+        "the trajectory's move_start event gates the run: lockstep holds step 0 until it, "
+        "realtime counts duration_s from its start stamp",
+    )
     specs.update(flat_specs(SafetyConfig))
     return specs
 
@@ -225,6 +238,7 @@ class StageSimulator(LifecycleNode):
                 int(v["rt_priority"]),
                 safety,
                 {k: v[k] for k in dnames},
+                bool(v["wait_for_move_start"]),
             )
 
         self.params = ParameterGuard(
@@ -259,6 +273,11 @@ class StageSimulator(LifecycleNode):
         self.create_service(Trigger, "~/emergency_stop", self._on_emergency_stop)
         self.create_service(Trigger, "~/reset", self._on_estop_reset)
         self._stroke = fine_stroke_of(self.cfg.driver_params)
+        # the trajectory's move start (stamp [ns] on the stage clock), see wait_for_move_start
+        self.move_start_ns: int | None = None
+        self.create_subscription(
+            Float64MultiArray, "move_start", self._on_move_start, qos.MOVE_START
+        )
 
     # -- counters ---------------------------------------------------------------------------
     def _reset_counters(self) -> None:
@@ -438,6 +457,8 @@ class StageSimulator(LifecycleNode):
         self._ready_checks = self._ready_checks + 1 if self.peers_ready() else 0
         if self._ready_checks < 4:
             return
+        if self.cfg.wait_for_move_start and self.move_start_ns is None:
+            return  # the trajectory's start gate holds step 0
         self._started = True
         for t in self._timers:
             self.destroy_timer(t)
@@ -608,8 +629,23 @@ class StageSimulator(LifecycleNode):
         self._send_js()
         self._pub_stamp = stamp
         self._account(sample)
-        if self._last_k >= 0 and (self._rt_k if drv.simulated else self.ticks) >= self._last_k:
+        if self._last_k < 0:
+            return
+        if self.cfg.wait_for_move_start:  # duration_s from the move start (module doc)
+            t0 = self.move_start_ns
+            if t0 is not None and stamp >= t0 + self._last_k * pns:
+                self._finish()
+        elif (self._rt_k if drv.simulated else self.ticks) >= self._last_k:
             self._finish()
+
+    def _on_move_start(self, msg: Float64MultiArray) -> None:
+        try:
+            stamp, _values = move_start_from_msg(msg)
+        except DualStageError:
+            return
+        if self.move_start_ns is None:
+            self.move_start_ns = stamp
+            self.get_logger().info(f"move start at {stamp} ns (trajectory generator)")
 
     # -- end --------------------------------------------------------------------------------
     def summary(self) -> dict[str, float]:

@@ -8,9 +8,24 @@ average over the control period that starts at the stamp, ``(v_r(t + dt) - v_r(t
 - lockstep: once per ``/clock`` tick, stamped with the tick, ``ReferenceGenerator.sample(t_k)``
   (the same tick again re-publishes the same sample: the stage's re-publish after a timeout);
 - realtime: on a steady wall-clock timer at ``control_rate_hz``, stamped with the wall-clock time
-  (``time.time_ns()``, the stage's clock). The reference's time axis starts at the stamp of the
-  first ``joint_states`` received (so the move starts when the stage does); before that it rests
-  at the start position.
+  (``time.time_ns()``, the stage's clock). The reference rests at the start position until the
+  start gate opens (below); its time axis then starts at a grid stamp of the stage a few periods
+  ahead (``t_start = s_last + start_lead_periods * T``).
+
+Start gate (``core.arming``, docs/nodes.md "Arm before moving"): the first move is held until
+
+- realtime: the loop is armed, ``arm_periods`` clean consecutive periods (each state answered
+  by a ``command`` before the next state, stamps on the grid, each state received within
+  ``arm_max_latency_periods`` of its stamp); after ``arm_timeout_s`` without it the move starts
+  anyway with a warning (``armed = 0`` in the event; 0 = wait for ever);
+- ``start_when_subscribed`` (``"topic[:count], ..."``): that many subscribers other than the
+  loop's own nodes are matched on each topic (a ``ros2 bag record``, Foxglove);
+- ``wait_for_start``: the ``~/start`` service (std_srvs/Trigger) was called.
+
+When it opens, the node publishes ``move_start`` (std_msgs/Float64MultiArray, reliable,
+transient-local; ``conversions.make_move_start``: the start stamp, targets, start position,
+clean periods, armed). In lockstep the origin is sim time 0 and the gate holds the stage's step 0
+(stage ``wait_for_move_start``); ``/clock`` ticks before it opens are not answered.
 
 ``goal`` (std_msgs/Float64, metres) re-plans at any time from the reference state at the current
 time (eq 7, ``ReferenceGenerator.set_goal``); non-finite goals are refused and logged.
@@ -20,8 +35,8 @@ generator waits for the first ``joint_states`` and starts at rest at the measure
 ``y1 + y2`` (bumpless start when the stage is not where the configuration says, e.g. after a
 restart). Parameters: ``control_rate_hz``, ``nominal.*`` (the coarse model shapes the
 reference), every ``flat_specs(TrajectoryConfig)`` name, ``mode``, ``start_from_measured``,
-``rt_priority``. A run-time change of the trajectory parameters restarts the plan at the current
-time from the current reference position.
+``rt_priority``, the start gate's (above). A run-time change of the trajectory parameters
+restarts the plan at the current time from the current reference position.
 """
 
 from __future__ import annotations
@@ -37,15 +52,20 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray
+from std_srvs.srv import Trigger
 
 from .. import qos
 from ..conversions import (
+    command_stamp_ns,
+    fill_move_start,
     fill_reference,
     goal_value,
     joint_states_to_sample,
+    make_move_start,
     make_reference,
     time_to_ns,
 )
+from ..core.arming import ArmingConfig, ArmingMonitor, StartGate, parse_subscriber_list
 from ..core.errors import DualStageError
 from ..core.model import DualStageModel
 from ..core.simulate import period_ns
@@ -66,6 +86,8 @@ from ._common import (
 __all__ = ["TrajectoryGenerator", "TrajectoryNodeConfig", "main"]
 
 NODE_NAME = "trajectory_generator"
+#: the loop's own nodes: not counted as external subscribers by ``start_when_subscribed``
+LOOP_NODES = frozenset({"trajectory_generator", "pcsmc_controller", "stage_simulator"})
 
 
 @dataclass(frozen=True)
@@ -79,6 +101,10 @@ class TrajectoryNodeConfig:
     rt_priority: int
     outage_periods: int = 50
     wait_for_recorder: bool = False
+    arming: ArmingConfig | None = None  # None: lockstep (no arming)
+    arm_timeout_s: float = 10.0
+    start_when_subscribed: tuple[tuple[str, int], ...] = ()
+    wait_for_start: bool = False
 
 
 def _specs() -> dict[str, Any]:
@@ -99,6 +125,50 @@ def _specs() -> dict[str, Any]:
         hi=100000,
     )
     specs["wait_for_recorder"] = recorder_spec()
+    specs["arm_periods"] = node_spec(
+        "arm_periods",
+        200,
+        "realtime: clean consecutive periods (state answered within its period, stamps on the "
+        "grid) before the first move starts (0 = no arming)",
+        lo=0,
+        hi=1000000,
+    )
+    specs["arm_timeout_s"] = node_spec(
+        "arm_timeout_s",
+        10.0,
+        "realtime: start anyway (with a warning) when the loop has not armed after this wall "
+        "time from its first state (0 = wait for ever)",
+        unit="s",
+        lo=0.0,
+        hi=3600.0,
+    )
+    specs["arm_max_latency_periods"] = node_spec(
+        "arm_max_latency_periods",
+        1.0,
+        "realtime arming: a state received later than this after its stamp is not clean",
+        unit="periods",
+        lo=0.01,
+        hi=100.0,
+    )
+    specs["start_lead_periods"] = node_spec(
+        "start_lead_periods",
+        5,
+        "realtime: the first move starts this many periods after the newest state when the "
+        "gate opens (a grid stamp ahead of every reference sample already published)",
+        lo=1,
+        hi=10000,
+    )
+    specs["start_when_subscribed"] = node_spec(
+        "start_when_subscribed",
+        "",
+        "hold the first move until subscribers other than the loop's nodes are matched: "
+        "'topic[:count], ...' (e.g. 'joint_states, reference, command'; '' = no wait)",
+    )
+    specs["wait_for_start"] = node_spec(
+        "wait_for_start",
+        False,
+        "hold the first move until the ~/start service (std_srvs/Trigger) is called",
+    )
     return specs
 
 
@@ -108,9 +178,18 @@ def _build(v: Mapping[str, Any]) -> TrajectoryNodeConfig:
         TrajectoryConfig, {k: v[k] for k in v if k in prefixed_specs(TrajectoryConfig)}
     )
     rate = float(v["control_rate_hz"])
+    pns = period_ns(rate)
+    arming = None
+    if str(v["mode"]) == "realtime":
+        arming = ArmingConfig(
+            pns,
+            arm_periods=int(v["arm_periods"]),
+            max_state_latency_periods=float(v["arm_max_latency_periods"]),
+            lead_periods=int(v["start_lead_periods"]),
+        )
     return TrajectoryNodeConfig(
         rate,
-        period_ns(rate),
+        pns,
         nominal,
         traj,
         str(v["mode"]),
@@ -118,6 +197,10 @@ def _build(v: Mapping[str, Any]) -> TrajectoryNodeConfig:
         int(v["rt_priority"]),
         outage_periods=int(v["outage_periods"]),
         wait_for_recorder=bool(v["wait_for_recorder"]),
+        arming=arming,
+        arm_timeout_s=float(v["arm_timeout_s"]),
+        start_when_subscribed=parse_subscriber_list(str(v["start_when_subscribed"])),
+        wait_for_start=bool(v["wait_for_start"]),
     )
 
 
@@ -131,7 +214,14 @@ class TrajectoryGenerator(Node):
             self,
             _specs(),
             _build,
-            read_only=("control_rate_hz", "mode", "rt_priority"),
+            read_only=(
+                "control_rate_hz",
+                "mode",
+                "rt_priority",
+                "arm_periods",
+                "arm_max_latency_periods",
+                "start_lead_periods",
+            ),
             on_change=self._on_params,
         )
         cfg = self.params.config
@@ -144,7 +234,7 @@ class TrajectoryGenerator(Node):
         self._msg = make_reference()
         self._last_stamp: int | None = None
         self._pending_tick: int | None = None
-        self._t0_ns: int | None = None  # realtime: stamp of the first joint_states
+        self._t0_ns: int | None = None  # realtime: the move's origin (the gate opened)
         self.published = 0
         self.goals_accepted = 0
         self.goals_refused = 0
@@ -178,7 +268,117 @@ class TrajectoryGenerator(Node):
                 self._on_command_seen,
                 qos.CONTROLLER_STATE,
             )
+        # start gate (module doc): arming (realtime), external subscribers, the start signal
+        self._arm = ArmingMonitor(cfg.arming) if cfg.arming is not None else None
+        self._gate = StartGate(
+            subscribers=cfg.start_when_subscribed,
+            wait_for_signal=cfg.wait_for_start,
+            arm=self._arm is not None,
+        )
+        self._first_state_mono: int | None = None
+        self._held_tick: int | None = None
+        self._gate_log_mono = 0
+        self._event_msg = make_move_start()
+        self._pub_event = self.create_publisher(Float64MultiArray, "move_start", qos.MOVE_START)
+        self.create_service(Trigger, "~/start", self._on_start)
+        self._cmd_sub: Any = None
+        if self._arm is not None:  # the answers the arming judges (echoed stamps)
+            self._cmd_sub = self.create_subscription(
+                Float64MultiArray, "command", self._on_arm_command, qos.COMMAND
+            )
+        self._gate_timer: Any = self.create_timer(0.01, self._poll_gate, clock=steady_clock())
         self._diag = DiagnosticsPublisher(self, self._collect_diagnostics)
+        if self._arm is None and not cfg.start_when_subscribed and not cfg.wait_for_start:
+            self._gate.try_open({}, True)  # lockstep without conditions: open at once
+            self._open_gate()
+
+    # -- start gate ---------------------------------------------------------------------------
+    @property
+    def started(self) -> bool:
+        """Whether the start gate has opened (the first move may run)."""
+        return self._gate.opened
+
+    def external_subscribers(self) -> dict[str, int]:
+        """Subscribers of each ``start_when_subscribed`` topic that are not loop nodes."""
+        out: dict[str, int] = {}
+        for topic, _need in self.cfg.start_when_subscribed:
+            try:
+                infos = self.get_subscriptions_info_by_topic(self.resolve_topic_name(topic))
+            except Exception:  # a bad name was refused at start-up; graph errors: retry
+                infos = []
+            out[topic] = sum(1 for i in infos if i.node_name not in LOOP_NODES)
+        return out
+
+    def _poll_gate(self) -> None:
+        if self._gate.opened:
+            return
+        arm = self._arm
+        armed = arm is None or arm.armed
+        mono = time.monotonic_ns()
+        if arm is not None and not armed and self._first_state_mono is not None:
+            limit = self.cfg.arm_timeout_s
+            if limit > 0.0 and mono - self._first_state_mono > limit * 1e9:
+                self.get_logger().warning(
+                    f"the loop did not arm within arm_timeout_s = {limit:g} s: starting anyway "
+                    f"({arm.summary()})"
+                )
+                armed = True
+        if arm is not None and arm.last_stamp_ns < 0:
+            armed = False  # no state yet: no grid to start on
+        external = self.external_subscribers() if self.cfg.start_when_subscribed else {}
+        if not self._gate.try_open(external, armed):
+            if mono - self._gate_log_mono > 2_000_000_000:
+                self._gate_log_mono = mono
+                why = "; ".join(self._gate.waiting_for(external, armed))
+                self.get_logger().info(f"first move held: waiting for {why}")
+            return
+        self._open_gate()
+
+    def _open_gate(self) -> None:
+        arm = self._arm
+        if arm is None:  # lockstep: the origin is sim time 0
+            origin = 0
+        else:
+            origin = arm.start_stamp_ns()
+            self._t0_ns = origin
+            if self._cmd_sub is not None:
+                self.destroy_subscription(self._cmd_sub)
+                self._cmd_sub = None
+        if self._gate_timer is not None:
+            self.destroy_timer(self._gate_timer)
+            self._gate_timer = None
+        gen = self.gen
+        first = self.cfg.trajectory.targets_m
+        start = gen.sample(0.0).position if gen is not None else float("nan")
+        target = first[0] if first else start
+        final = gen.final_target if gen is not None else target
+        clean = arm.clean_run if arm is not None else 0
+        armed = arm is None or arm.armed
+        fill_move_start(self._event_msg, origin, target, final, start, clean, armed)
+        self._pub_event.publish(self._event_msg)  # transient-local: late readers get it too
+        detail = f"; {arm.summary()}" if arm is not None else ""
+        self.get_logger().info(f"start gate open: the first move starts at {origin} ns{detail}")
+        held, self._held_tick = self._held_tick, None
+        if held is not None:  # lockstep: answer the tick that arrived while the gate was closed
+            self._tick(held)
+
+    def _on_start(self, request: Any, response: Any) -> Any:
+        """``~/start``: the start signal (``wait_for_start``)."""
+        if self._gate.signal():
+            response.success = True
+            response.message = "start signal received" + (
+                "" if not self.cfg.wait_for_start else ": the first move starts when the gate opens"
+            )
+        else:
+            response.success = False
+            response.message = "already started"
+        return response
+
+    def _on_arm_command(self, msg: Float64MultiArray) -> None:
+        arm = self._arm
+        stamp = command_stamp_ns(msg)
+        if arm is not None and stamp is not None:
+            arm.answer(stamp)
 
     # -- time ---------------------------------------------------------------------------------
     def now_s(self) -> float:
@@ -191,7 +391,7 @@ class TrajectoryGenerator(Node):
         last = self._last_stamp
         if last is not None and last > t0:  # the newest sample published (ahead of now)
             return (last - t0) * 1e-9
-        return (time.time_ns() - t0) * 1e-9
+        return max(0.0, (time.time_ns() - t0) * 1e-9)
 
     def _generator(self, traj: TrajectoryConfig, t0: float) -> ReferenceGenerator:
         """The reference of ``traj`` from ``t0`` [s]; its acceleration is the average over the
@@ -218,6 +418,9 @@ class TrajectoryGenerator(Node):
 
     def _tick(self, stamp: int) -> None:
         """Publish the reference for sim time ``stamp`` [ns] (lockstep)."""
+        if not self._gate.opened:  # the first move is held (module doc)
+            self._held_tick = stamp
+            return
         gen = self.gen
         if gen is None:  # start_from_measured: wait for the state of this tick
             self._pending_tick = stamp
@@ -255,8 +458,9 @@ class TrajectoryGenerator(Node):
         if gen is None:
             return
         t0 = self._t0_ns
-        if t0 is None:  # the stage has not started: rest at the start position
-            stamp = now
+        if t0 is None:  # the gate is closed: rest at the start position
+            last = self._arm.last_stamp_ns if self._arm is not None else -1
+            stamp = last + self.cfg.period_ns if last >= 0 else now
             fill_reference(self._msg, stamp, gen.sample(0.0))
         else:
             # the sample for the next time of the stage's grid t0 + k * period that is at least
@@ -281,12 +485,15 @@ class TrajectoryGenerator(Node):
             t0 = sample.stamp_ns * 1e-9 if self.lockstep else 0.0
             self.gen = self._generator(traj, t0)
             self.get_logger().info(f"starting from the measured end point {y:.9g} m")
-        if not self.lockstep and self._t0_ns is None:
-            self._t0_ns = sample.stamp_ns
+        arm = self._arm
+        if arm is not None and not self._gate.opened:
+            arm.state(sample.stamp_ns, time.time_ns())
+            if self._first_state_mono is None:
+                self._first_state_mono = time.monotonic_ns()
         if self._pending_tick is not None and self._pending_tick == sample.stamp_ns:
             tick, self._pending_tick = self._pending_tick, None
             self._tick(tick)
-        if self.gen is not None and (self.lockstep or self._t0_ns is not None):
+        if self.gen is not None and (self.lockstep or self._gate.opened):
             self.destroy_subscription(self._state_sub)
             self._state_sub = None
 
@@ -379,6 +586,8 @@ class TrajectoryGenerator(Node):
                 "goals_accepted": self.goals_accepted,
                 "goals_refused": self.goals_refused,
                 "final_target_m": self.gen.final_target if self.gen is not None else float("nan"),
+                "started": self._gate.opened,
+                "armed_clean_periods": self._arm.clean_run if self._arm is not None else 0,
             },
         )
         return [health_status(self.get_fully_qualified_name(), health)]
