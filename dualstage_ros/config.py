@@ -70,6 +70,12 @@ NODE_ONLY_PARAMETERS: dict[str, tuple[str, ...]] = {
         "start_from_measured",
         "outage_periods",
         "wait_for_recorder",
+        "arm_periods",
+        "arm_timeout_s",
+        "arm_max_latency_periods",
+        "start_lead_periods",
+        "start_when_subscribed",
+        "wait_for_start",
     ),
     "pcsmc_controller": (
         "use_sim_time",
@@ -90,6 +96,7 @@ NODE_ONLY_PARAMETERS: dict[str, tuple[str, ...]] = {
         "autostart",
         "wait_for_recorder",
         "wait_for_peers",
+        "wait_for_move_start",
     ),
     OFFLINE_KEY: (),
 }
@@ -275,15 +282,15 @@ def load_sim_config(path: str | Path | None = None) -> Any:
     return sim_config_from_dict(load_yaml_sections(p), source=str(p))
 
 
-def default_config_path() -> Path:
-    """The package's ``config/dualstage.yaml``.
+def default_config_path(name: str = "dualstage.yaml") -> Path:
+    """The package's ``config/<name>`` (default ``dualstage.yaml``).
 
     The source tree's copy when this module runs from a checkout (``config/`` beside the
     package: an installed share copy may be stale there), else the ament index share directory
     (``<prefix>/share/dualstage_ros/config``) of an installed package, else the share directory
     of the prefix this module is installed in (no ament environment set up).
     """
-    src = Path(__file__).resolve().parents[1] / "config" / "dualstage.yaml"
+    src = Path(__file__).resolve().parents[1] / "config" / name
     if src.is_file():
         return src
     try:
@@ -291,7 +298,7 @@ def default_config_path() -> Path:
             get_package_share_directory,
         )
 
-        candidate = Path(get_package_share_directory("dualstage_ros")) / "config" / "dualstage.yaml"
+        candidate = Path(get_package_share_directory("dualstage_ros")) / "config" / name
         if candidate.is_file():
             return candidate
     except (ImportError, OSError, LookupError, ValueError):
@@ -303,11 +310,11 @@ def default_config_path() -> Path:
     here = Path(__file__).resolve()
     for prefix in (here.parents[4] if len(here.parents) > 4 else None, Path(sys.prefix)):
         if prefix is not None:
-            candidate = prefix / "share" / "dualstage_ros" / "config" / "dualstage.yaml"
+            candidate = prefix / "share" / "dualstage_ros" / "config" / name
             if candidate.is_file():
                 return candidate
     raise ConfigurationError(
-        "config/dualstage.yaml: not found beside the source tree nor in the ament index share "
+        f"config/{name}: not found beside the source tree nor in the ament index share "
         "directory of dualstage_ros; pass --config FILE"
     )
 

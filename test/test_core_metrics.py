@@ -264,3 +264,25 @@ def test_detect_move_period_average_on_a_replanned_queue() -> None:
     assert abs(mv.t_switch_s - replanned.t_switch) < 0.02 * h
     assert mv.moves == 2
     assert mv.alpha == pytest.approx(0.9, rel=1e-6)
+
+
+def test_loop_timing_counts_misses_overruns_and_latency() -> None:
+    from dualstage_ros.core.metrics import loop_timing, loop_timing_metrics
+
+    period = 1_000_000
+    stamps = np.array([0, 1, 2, 4, 5, 6], dtype=np.int64) * period  # one skipped period
+    sent = stamps + 100_000
+    ans = sent + np.array([200_000, 300_000, 5 * period // 2, 400_000, -1 - sent[4], 5 * period])
+    ans[4] = -1  # sample 4 never answered
+    lt = loop_timing(stamps, sent, ans, period)
+    # tick 3 (sample 2 answered after sample 3 was sent) and tick 5 (sample 4 unanswered)
+    assert lt.ticks == 5 and lt.deadline_misses == 2 and lt.overruns == 1
+    assert lt.deadline_miss_fraction == pytest.approx(0.4)
+    lat = np.array([0.2, 0.3, 2.5, 0.4])  # the last sample (5 ms) is judged by no tick
+    assert lt.latency_max_ms == pytest.approx(2.5)
+    assert lt.latency_p50_ms == pytest.approx(float(np.percentile(lat, 50)))
+    d = loop_timing_metrics({k: float(v) for k, v in lt.to_dict().items()})
+    assert d["deadline_misses"] == 2 and isinstance(d["overruns"], int)
+    assert loop_timing_metrics({})["latency_p99_ms"] is None
+    with pytest.raises(InputError, match="publish times"):
+        loop_timing(stamps, sent[:3], ans, period)

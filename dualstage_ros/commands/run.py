@@ -5,20 +5,27 @@ Examples::
     dualstage run                              # the paper's 5 mm move, lockstep, table + plots
     dualstage run --json --out /tmp/r1         # one JSON object (the keys of `dualstage simulate`)
     dualstage run --compose                    # the three nodes in one process
+    dualstage run --mode realtime              # 1 kHz, realtime_1khz.yaml, stage+controller
+    dualstage run --mode realtime --rate 500   # realtime_500hz.yaml, three processes
+    dualstage run --mode realtime --layout separate   # three processes at 1 kHz (warned)
     dualstage run --mode realtime --rate 500   # wall-clock stage at 500 Hz
     dualstage run --target 0.005 --target 0    # queued moves
 
 What it does (see docs/launcher.md):
 
-1. loads the configuration (``--config``, default the package's ``config/dualstage.yaml``),
-   applies the options, and writes the run's parameter file ``<out>/run.yaml`` (every value
+1. loads the configuration (``--config``; default the package's ``config/dualstage.yaml``, in
+   realtime ``config/realtime_1khz.yaml`` at 1 kHz and above, else ``realtime_500hz.yaml``),
+   applies the options, chooses the layout (``--layout``; realtime default: the recommended one,
+   ``core.layouts``; a rate the layout does not hold is warned, far beyond it refused), and
+   writes the run's parameter file ``<out>/run.yaml`` (every value
    explicit, plus the node-only parameters of the run: mode, duration, ``exit_when_done``);
 2. leases an isolated ROS domain (``--domain-id`` or a free one) and builds the ROS environment
    of the children (:mod:`dualstage_ros.rosenv`): nothing needs to be sourced or activated;
 3. starts the bag recorder (unless ``--no-bag``) and the three nodes, each
    ``python -m dualstage_ros.nodes.<name> --ros-args --params-file <out>/run.yaml`` in its own
-   process group, output to ``<out>/logs/<name>.log`` (``--compose``: one
-   ``dualstage_ros.nodes.composed`` process);
+   process group, output to ``<out>/logs/<name>.log`` (``--layout all`` / ``--compose``: one
+   ``dualstage_ros.nodes.composed`` process; ``stage+controller``: ``composed --nodes
+   stage+controller`` and the trajectory generator apart);
 4. waits until the recorder subscribes to the contract topics, then drives the stage's lifecycle
    (``configure``, ``activate``) through ``lifecycle_msgs/srv/ChangeState`` from an in-process
    node, and shows progress (sim time / duration, move i/n) from the stage's ``/diagnostics``;
@@ -81,7 +88,15 @@ def register(subparsers: Any) -> None:
         help="lockstep: deterministic over /clock (default); realtime: wall-clock stage timer",
     )
     p.add_argument(
-        "--compose", action="store_true", help="run the three nodes in one process (composition)"
+        "--compose",
+        action="store_true",
+        help="run the three nodes in one process (composition; = --layout all)",
+    )
+    p.add_argument(
+        "--layout",
+        choices=("separate", "stage+controller", "all"),
+        help="which nodes share a process (default: lockstep separate; realtime the "
+        "recommended layout for the rate: stage+controller at 1 kHz and above)",
     )
     p.add_argument(
         "--target",
@@ -149,7 +164,7 @@ class RunPlan:
 
     cfg: Any  # SimConfig (options applied)
     mode: str
-    compose: bool
+    compose: bool  # any nodes composed (layout != separate)
     duration_s: float  # sim time the stage runs
     move_starts_s: tuple[float, ...]  # start time of each planned move (progress)
     out_dir: Path
@@ -160,6 +175,8 @@ class RunPlan:
     children: dict[str, list[str]]  # name -> argv, in start order
     rt_priority: int = 0  # SCHED_FIFO priority of the nodes (0 = normal scheduling)
     start_gate: dict[str, Any] = dataclasses.field(default_factory=dict)  # trajectory params
+    layout: str = "separate"  # core.layouts.LAYOUTS
+    warnings: tuple[str, ...] = ()  # said at start (e.g. a rate the layout does not hold)
 
 
 def _resolved_duration(cfg: Any) -> tuple[float, tuple[float, ...]]:
@@ -250,9 +267,32 @@ def apply_options(cfg: Any, args: argparse.Namespace) -> Any:
 
 def build_plan(args: argparse.Namespace) -> RunPlan:
     """Load and check the configuration, choose the output paths and the children's argv."""
-    from ..config import load_sim_config
+    from ..config import default_config_path, load_sim_config
+    from ..core.layouts import (
+        LayoutCheck,
+        check_realtime_layout,
+        recommended_config,
+        recommended_layout,
+    )
 
-    cfg = apply_options(load_sim_config(args.config), args)
+    config = args.config
+    if config is None and args.mode == "realtime":
+        config = default_config_path(recommended_config(args.rate or 1000.0))
+    cfg = apply_options(load_sim_config(config), args)
+    layout = getattr(args, "layout", None)
+    if getattr(args, "compose", False):
+        if layout not in (None, "all"):
+            raise ConfigurationError(f"--compose with --layout {layout}: give one of them")
+        layout = "all"
+    if layout is None:
+        layout = recommended_layout(cfg.control_rate_hz) if args.mode == "realtime" else "separate"
+    warnings: list[str] = []
+    if args.mode == "realtime":
+        verdict = check_realtime_layout(cfg.control_rate_hz, layout)
+        if verdict.check is LayoutCheck.REFUSE:
+            raise ConfigurationError(verdict.reason)
+        if verdict.check is LayoutCheck.WARN:
+            warnings.append(verdict.reason)
     rt = int(getattr(args, "rt_priority", 0) or 0)
     if not 0 <= rt <= 99:
         raise ConfigurationError(f"--rt-priority = {rt}: expected an integer in [0, 99]")
@@ -281,15 +321,20 @@ def build_plan(args: argparse.Namespace) -> RunPlan:
     children: dict[str, list[str]] = {}
     if bag_dir is not None:
         children[RECORDER] = python_module_argv(f"dualstage_ros.nodes.{RECORDER}", *ros_args)
-    if args.compose:
+    if layout == "all":
         children[COMPOSED] = python_module_argv("dualstage_ros.nodes.composed", *ros_args)
+    elif layout == "stage+controller":
+        children[NODES[0]] = python_module_argv(f"dualstage_ros.nodes.{NODES[0]}", *ros_args)
+        children[COMPOSED] = python_module_argv(
+            "dualstage_ros.nodes.composed", "--nodes", layout, *ros_args
+        )
     else:
         for name in NODES:
             children[name] = python_module_argv(f"dualstage_ros.nodes.{name}", *ros_args)
     return RunPlan(
         cfg=cfg,
         mode=args.mode,
-        compose=bool(args.compose),
+        compose=layout != "separate",
         duration_s=duration,
         move_starts_s=starts,
         out_dir=out,
@@ -300,6 +345,8 @@ def build_plan(args: argparse.Namespace) -> RunPlan:
         children=children,
         rt_priority=rt,
         start_gate=gate,
+        layout=layout,
+        warnings=tuple(warnings),
     )
 
 
@@ -560,6 +607,7 @@ def _loop_stats(
     stats: dict[str, Any] = {
         "mode": plan.mode,
         "compose": plan.compose,
+        "layout": plan.layout,
         "rt_priority": plan.rt_priority,
         "control_rate_hz": plan.cfg.control_rate_hz,
         "duration_s": plan.duration_s,
@@ -594,13 +642,15 @@ def execute(plan: RunPlan, domain_id: int | None, timeout_s: float, quiet: bool)
     env = rosenv.apply_to_current_process(lease.domain_id)
     progress = _Progress(plan, quiet)
     progress.say(
-        f"domain {lease.domain_id}, {plan.mode}{', composed' if plan.compose else ''}, "
+        f"domain {lease.domain_id}, {plan.mode}, layout {plan.layout}, "
         f"{plan.cfg.control_rate_hz:g} Hz, {plan.duration_s:.3f} s sim time; out {plan.out_dir}"
     )
     cpu = _CpuMeter()
     wall: dict[str, float] = {}
     mon: _Monitor | None = None
     stage_name = COMPOSED if plan.compose else STAGE
+    for text in plan.warnings:
+        progress.say(f"warning: {text}")
     try:
         with Supervisor(plan.out_dir / "logs", env=env) as sup:
             for name, argv in plan.children.items():
@@ -716,7 +766,7 @@ def report(plan: RunPlan) -> dict[str, Any] | None:
 
 def _title(plan: RunPlan) -> str:
     targets = ", ".join(f"{x * 1e3:g} mm" for x in plan.cfg.trajectory.targets_m)
-    layout = "composed" if plan.compose else "3 processes"
+    layout = {"separate": "3 processes", "all": "composed"}.get(plan.layout, plan.layout)
     return (
         f"dualstage run: targets {targets} ({plan.mode}, {layout}, {plan.cfg.control_rate_hz:g} Hz)"
     )

@@ -499,7 +499,8 @@ def loop_timing(
     published, -1 if none; all [ns] on one clock (the senders' source timestamps in the bag).
     Tick ``k >= 1`` misses its deadline when sample ``k - 1`` was not answered before sample
     ``k`` was published (what the stage counts at its tick); the overruns are
-    ``sum_k max(0, round((s_k - s_{k-1}) / T) - 1)``; latency = answer - state [ms].
+    ``sum_k max(0, round((s_k - s_{k-1}) / T) - 1)``; latency = answer - state [ms] of the
+    samples a tick judges (all but the last).
     """
     s = np.asarray(stamps_ns, dtype=np.int64)
     sent = np.asarray(state_sent_ns, dtype=np.int64)
@@ -521,7 +522,9 @@ def loop_timing(
         misses = int(np.count_nonzero(~on_time))
         steps = np.rint(np.diff(s) / period_ns).astype(np.int64)
         overruns = int(np.sum(np.maximum(steps - 1, 0)))
-    lat = (ans[ans >= 0] - sent[ans >= 0]) * 1e-6
+    # the last sample is judged by no tick (the run ended there; its answer may come late)
+    a_, s_ = ans[:-1], sent[:-1]
+    lat = (a_[a_ >= 0] - s_[a_ >= 0]) * 1e-6
     if lat.size:
         p50, p99 = (float(x) for x in np.percentile(lat, [50.0, 99.0]))
         lmax = float(np.max(lat))

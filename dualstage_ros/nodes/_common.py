@@ -135,12 +135,22 @@ class LocalBus:
     subscribe over DDS: no serialization round trip and no executor dispatch on the hot path.
     Deliveries are queued and run by :func:`run_nodes` after the current callback returns (FIFO,
     so a publisher's preallocated message is consumed before it is refilled), never re-entrantly.
+
+    ``topics``: the topics whose publisher runs in this process (a subscriber takes the others
+    over DDS); default all four loop topics (the three nodes composed).
     """
 
-    def __init__(self) -> None:
+    LOOP_TOPICS = frozenset({"/clock", "joint_states", "reference", "command"})
+
+    def __init__(self, topics: frozenset[str] | None = None) -> None:
+        self.topics = self.LOOP_TOPICS if topics is None else frozenset(topics)
         self._subs: dict[str, list[Callable[[Any], None]]] = {}
         self._queue: deque[tuple[Callable[[Any], None], Any]] = deque()
         self.delivered = 0
+
+    def carries(self, topic: str) -> bool:
+        """Whether ``topic`` is published in this process (delivered by the bus)."""
+        return topic in self.topics
 
     def subscribe(self, topic: str, callback: Callable[[Any], None]) -> None:
         """Register ``callback`` for ``topic`` (the relative or absolute name used in code)."""

@@ -1,67 +1,113 @@
-"""All three nodes in one process on one EventsExecutor (ROS 2 composition, Python style).
+"""Loop nodes in one process on one EventsExecutor (ROS 2 composition, Python style).
 
-``python -m dualstage_ros.nodes.composed --ros-args --params-file config/dualstage.yaml`` (or the
-``dualstage_composed`` executable) runs ``trajectory_generator``, ``pcsmc_controller`` and
-``stage_simulator`` with their usual names, parameters and topics (a ``-r __ns:=/axis`` remap
-moves all three), so the same YAML applies and, in lockstep, the result equals the separate
-processes (and ``core.simulate``) sample for sample. The loop's topics between the three
-(``/clock``, ``joint_states``, ``reference``, ``command``) are handed over in-process by a
+``python -m dualstage_ros.nodes.composed [--nodes LIST] --ros-args --params-file FILE`` (or the
+``dualstage_composed`` executable) runs the chosen nodes with their usual names, parameters and
+topics (a ``-r __ns:=/axis`` remap moves them all), so the same YAML applies.
+
+``--nodes``: ``all`` (default: ``trajectory_generator``, ``pcsmc_controller`` and
+``stage_simulator``) or a ``+``-joined subset of ``trajectory``, ``controller``, ``stage``, e.g.
+``stage+controller``: the recommended realtime layout at 1 kHz and above (docs/nodes.md), the
+controller beside the stage as ros2_control's controller_manager runs controllers beside the
+hardware interface, the trajectory generator in its own process.
+
+The loop's topics published in this process (stage: ``/clock``, ``joint_states``; controller:
+``command``; trajectory: ``reference``) are handed to the other nodes of the process by a
 :class:`LocalBus` (no DDS round trip, no executor dispatch) and still published over DDS for
-everyone else (recorder, tools). The process exits when the stage's run is done and
-``exit_when_done`` is true.
+everyone else (the nodes of other processes, recorder, tools). In lockstep the result equals
+the separate processes (and ``core.simulate``) sample for sample. The process exits when the
+stage's run is done and ``exit_when_done`` is true (when the stage runs here).
 """
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import sys
 from collections.abc import Sequence
 
 from rclpy.node import Node
+from rclpy.utilities import remove_ros_args
 
+from ..core.errors import ConfigurationError
 from ._common import LocalBus, run_nodes
 from .pcsmc_controller import PCSMCControllerNode
 from .stage_simulator import StageSimulator
 from .trajectory_generator import TrajectoryGenerator
 
-__all__ = ["build_nodes", "main"]
+__all__ = ["ROLES", "build_nodes", "main", "parse_roles"]
+
+#: role -> the topics its node publishes on the loop (carried by the LocalBus)
+ROLES: dict[str, frozenset[str]] = {
+    "trajectory": frozenset({"reference"}),
+    "controller": frozenset({"command"}),
+    "stage": frozenset({"/clock", "joint_states"}),
+}
 
 
-def build_nodes(
-    bus: LocalBus | None = None,
-) -> tuple[TrajectoryGenerator, PCSMCControllerNode, StageSimulator]:
-    """The three nodes (the stage configured and activated when ``autostart``); with ``bus``
-    the loop's topics between them are delivered in-process (they are still published)."""
-    traj = TrajectoryGenerator(bus=bus)
-    ctrl = PCSMCControllerNode(bus=bus)
-    stage = StageSimulator(bus=bus)
-    stage.autostart()
-    return traj, ctrl, stage
+def parse_roles(text: str) -> tuple[str, ...]:
+    """``"all"`` or ``"stage+controller"`` -> roles in start order (trajectory, controller,
+    stage); raises :class:`ConfigurationError` naming the unknown role."""
+    text = text.strip()
+    if text == "all":
+        return tuple(ROLES)
+    names = [x.strip() for x in text.split("+") if x.strip()]
+    bad = [x for x in names if x not in ROLES]
+    if bad or not names:
+        raise ConfigurationError(
+            f"--nodes = {text!r}: expected 'all' or a '+'-joined subset of "
+            f"{', '.join(ROLES)} (e.g. 'stage+controller')"
+        )
+    return tuple(r for r in ROLES if r in names)
+
+
+def build_nodes(bus: LocalBus | None = None, roles: Sequence[str] = tuple(ROLES)) -> list[Node]:
+    """The nodes of ``roles`` (the stage configured and activated when ``autostart``); with
+    ``bus`` the loop's topics between them are delivered in-process (they are still
+    published). ``bus.topics`` should be those published by ``roles`` (:data:`ROLES`)."""
+    nodes: list[Node] = []
+    if "trajectory" in roles:
+        nodes.append(TrajectoryGenerator(bus=bus))
+    if "controller" in roles:
+        nodes.append(PCSMCControllerNode(bus=bus))
+    if "stage" in roles:
+        stage = StageSimulator(bus=bus)
+        stage.autostart()
+        nodes.append(stage)
+    return nodes
 
 
 def main(args: Sequence[str] | None = None) -> int:
-    holder: list[StageSimulator] = []
-
-    bus = LocalBus()
+    argv = list(sys.argv if args is None else args)
+    parser = argparse.ArgumentParser(
+        prog="dualstage_composed", description="loop nodes in one process (docs/nodes.md)"
+    )
+    parser.add_argument(
+        "--nodes",
+        default="all",
+        help="'all' (default) or a '+'-joined subset of trajectory, controller, stage",
+    )
+    opts = parser.parse_args(remove_ros_args(argv)[1:])
+    try:
+        roles = parse_roles(opts.nodes)
+    except ConfigurationError as exc:
+        print(f"dualstage_composed: error: {exc}", file=sys.stderr)
+        return 2
+    topics = frozenset().union(*(ROLES[r] for r in roles))
+    bus = LocalBus(topics)
+    nodes_built: list[Node] = []
 
     def factory() -> list[Node]:
-        nodes = build_nodes(bus)
-        holder.append(nodes[2])
-        return list(nodes)
+        nodes_built.extend(build_nodes(bus, roles))
+        return nodes_built
 
     def done() -> bool:
-        if not (bool(holder) and holder[0].done and holder[0].cfg.exit_when_done):
+        stages = [n for n in nodes_built if isinstance(n, StageSimulator)]
+        if not (stages and stages[0].done and stages[0].cfg.exit_when_done):
             return False
         _flush(nodes_built)
         return True
 
-    nodes_built: list[Node] = []
-
-    def factory_all() -> list[Node]:
-        nodes_built.extend(factory())
-        return nodes_built
-
-    return run_nodes("dualstage_composed", factory_all, args, done=done, bus=bus)
+    return run_nodes("dualstage_composed", factory, argv, done=done, bus=bus)
 
 
 def _flush(nodes: Sequence[Node], timeout_s: float = 2.0) -> None:

@@ -194,11 +194,14 @@ class PCSMCControllerNode(Node):
         self._pub_state = self.create_publisher(
             Float64MultiArray, "controller_state", qos.CONTROLLER_STATE
         )
-        if bus is None:
+        # composed: fed in-process by the stage / the trajectory node when they run here
+        if bus is None or not bus.carries("joint_states"):
             self.create_subscription(JointState, "joint_states", self._on_state, qos.JOINT_STATES)
-            self.create_subscription(JointState, "reference", self._on_reference, qos.REFERENCE)
-        else:  # composed: fed by the stage and the trajectory node in this process
+        else:
             bus.subscribe("joint_states", self._on_state)
+        if bus is None or not bus.carries("reference"):
+            self.create_subscription(JointState, "reference", self._on_reference, qos.REFERENCE)
+        else:
             bus.subscribe("reference", self._on_reference)
         # safety (issue 5): measurement watchdog (realtime), sample accounting, /diagnostics
         self._wd = Watchdog(cfg.watchdog_periods, cfg.period_ns)
@@ -238,7 +241,7 @@ class PCSMCControllerNode(Node):
         """Before the first command: wait until the stage (over DDS) and the recorder match."""
         self._readers_ok = True
         rec = int(self.cfg.wait_for_recorder)
-        need = (0 if self._bus is not None else 1) + rec
+        need = (0 if self._bus is not None and self._bus.carries("command") else 1) + rec
         if not (
             wait_for_readers(self._pub_cmd, need, 5.0)
             and wait_for_readers(self._pub_state, rec, 5.0)

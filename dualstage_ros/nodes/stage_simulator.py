@@ -323,7 +323,7 @@ class StageSimulator(LifecycleNode):
         self._pub_js = self.create_publisher(JointState, "joint_states", qos.JOINT_STATES)
         if self.lockstep:
             self._pub_clock = self.create_publisher(Clock, "/clock", qos.CLOCK)
-        if self._bus is None:
+        if self._bus is None or not self._bus.carries("command"):
             self._sub_cmd = self.create_subscription(
                 Float64MultiArray, "command", self._on_command, qos.COMMAND
             )
@@ -425,28 +425,25 @@ class StageSimulator(LifecycleNode):
         ``/clock`` reader (the trajectory node). With ``wait_for_recorder`` also a second reader
         of ``reference`` and of ``command`` in the graph (the recorder records them too).
         """
-        rec = self.cfg.wait_for_recorder
-        if self._bus is not None:  # composed: controller and trajectory are in this process
-            if not rec:
-                return True
-            # the recorder; in realtime the trajectory also reads joint_states over DDS
-            need_js = 1 + (0 if self.lockstep else 1)
-            return (
-                self._pub_js.get_subscription_count() >= need_js
-                and self.count_subscribers("reference") >= 1
-                and self.count_subscribers("command") >= 1
-            )
-        need = 1 + (0 if self.lockstep else 1) + (1 if rec else 0)
-        if self.lockstep and self._pub_clock.get_subscription_count() < 1:
+        rec = int(self.cfg.wait_for_recorder)
+        bus = self._bus
+        ctrl_here = bus is not None and bus.carries("command")  # composed with the controller
+        traj_here = bus is not None and bus.carries("reference")  # ... and the trajectory
+        if ctrl_here and traj_here and not rec:
+            return True
+        # joint_states over DDS: a remote controller, the trajectory (realtime), the recorder
+        need = (0 if ctrl_here else 1) + (0 if self.lockstep else 1) + rec
+        if self.lockstep and not traj_here and self._pub_clock.get_subscription_count() < 1:
             return False
         if rec and (
-            self.count_subscribers("reference") < 2 or self.count_subscribers("command") < 2
+            self.count_subscribers("reference") < 1 + (0 if ctrl_here else 1)
+            or self.count_subscribers("command") < 1 + (0 if ctrl_here else 1)
         ):
             return False
         return (
             self._pub_js.get_subscription_count() >= need
-            and self._sub_cmd.get_publisher_count() >= 1
-            and self.count_publishers("reference") >= 1
+            and (ctrl_here or self._sub_cmd.get_publisher_count() >= 1)
+            and (traj_here or self.count_publishers("reference") >= 1)
         )
 
     def _wait_for_peers(self) -> None:

@@ -246,7 +246,7 @@ class TrajectoryGenerator(Node):
             self._state_sub = self.create_subscription(
                 JointState, "joint_states", self._on_state, qos.JOINT_STATES
             )
-        if self.lockstep and bus is not None:  # composed: ticked by the stage in this process
+        if self.lockstep and bus is not None and bus.carries("/clock"):  # composed with the stage
             bus.subscribe("/clock", self._on_clock)
         elif self.lockstep:
             self.create_subscription(Clock, "/clock", self._on_clock, qos.CLOCK)
@@ -405,7 +405,8 @@ class TrajectoryGenerator(Node):
         """Publish the (refilled) reference, and hand it to a controller in this process."""
         if not self._readers_ok:  # first message: the controller and the recorder matched
             self._readers_ok = True
-            need = (0 if self._bus is not None else 1) + int(self.cfg.wait_for_recorder)
+            local = self._bus is not None and self._bus.carries("reference")
+            need = (0 if local else 1) + int(self.cfg.wait_for_recorder)
             if not wait_for_readers(self._pub, need, 5.0):
                 self.get_logger().warning("readers of reference not matched after 5 s")
         self._pub.publish(self._msg)
