@@ -43,6 +43,8 @@ pcsmc_controller:
     gain_design: continuous  # continuous: the gains of eq 26 as printed (K = lambda P, lambda + P); discrete: equivalent gains that put the sampled closed-loop poles at exp(-lambda dt), exp(-P dt); one of 'continuous', 'discrete'
     on_unstable: error  # gains outside the discrete-time stability bound: refuse, warn loudly, or accept; one of 'error', 'warn', 'ignore'
     stability_gain_tolerance: 0.3  # relative error of the plant gains b_j the stability check must tolerate (checked at b_j * (1 +- tol), both stages); a finite value in [0, 0.9]
+    stability_delay_periods: 0.0  # input delay the stability check assumes, in control periods: 0 = the command of sample k applied from t_k (lockstep), 1 = from t_k+1; fractional = computation/transport latency; a finite value in [0, 4]
+    horizon_periods: 1  # periods of input each command carries: the command pair + planned pairs (feedback held, reference feedforward) the stage applies when the next answer is late; 1 = [u1, u2] only; an integer in [1, 32]
     observer:
       enabled: true  # compensate the estimated perturbation Psi_hat (eq 27); true or false
       q_cutoff_hz: 300.0  # corner frequency of each first-order section of the observer low-pass Q(s); a finite value in (0, 100000] [Hz]
@@ -101,6 +103,11 @@ stage_simulator:
       velocity: true  # the measurement carries velocities (false: position-only hardware, v = None); true or false
       velocity_noise_std_mps: 0.0  # standard deviation of Gaussian velocity noise; a finite value in [0, 10] [m/s]
       seed: 0  # seed of the measurement noise; an integer in [0, 9.22337e+18]
+    delay:
+      periods: 0  # input delay of the stage: the command answering sample k drives period k + periods (0 = the period of its sample, lockstep; 1 = a drive latching at its next cycle); an integer in [0, 4]
+      late_tick_probability: 0.0  # offline prediction (dualstage simulate): probability that a tick is late; a finite value in [0, 1]
+      late_tick_periods: 3  # offline prediction: periods a late tick integrates before the next sample is taken; an integer in [2, 50]
+      seed: 0  # seed of the late-tick model; an integer in [0, 2.14748e+09]
 
 dualstage:
   ros__parameters:

@@ -38,10 +38,11 @@ def test_setup_cfg_installs_executables_into_lib_package() -> None:
     assert cfg["install"]["install_scripts"] == "$base/lib/dualstage_ros"
 
 
-def test_resource_marker_and_single_config() -> None:
+def test_resource_marker_and_configs() -> None:
     assert (ROOT / "resource" / "dualstage_ros").is_file()
     configs = sorted(p.name for p in (ROOT / "config").glob("*.yaml"))
-    assert configs == ["dualstage.yaml"]
+    # the package configuration and the timer loop's (config.REALTIME_CONFIGS)
+    assert configs == ["dualstage.yaml", "realtime_1khz.yaml", "realtime_500hz.yaml"]
 
 
 def test_console_scripts_point_at_existing_mains() -> None:

@@ -195,6 +195,20 @@ class ControllerConfig:
         lo=0.0,
         hi=0.9,
     )
+    stability_delay_periods: float = param(
+        0.0,
+        "input delay the stability check assumes, in control periods: 0 = the command of sample k "
+        "applied from t_k (lockstep), 1 = from t_k+1; fractional = computation/transport latency",
+        lo=0.0,
+        hi=4.0,
+    )
+    horizon_periods: int = param(
+        1,
+        "periods of input each command carries: the command pair + planned pairs (feedback held, "
+        "reference feedforward) the stage applies when the next answer is late; 1 = [u1, u2] only",
+        lo=1,
+        hi=32,
+    )
     observer: ObserverConfig = field(default_factory=ObserverConfig)
     null_motion: NullMotionConfig = field(default_factory=NullMotionConfig)
 
@@ -414,6 +428,8 @@ class PCSMCController:
         self._v1p = self._v2p = 0.0
         self._u1p = self._u1pp = u1
         self._u2p = self._u2pp = u2
+        self._r1, self._ra = u1, 0.0
+        self._plan: list[float] | None = None
         n = self._q_order if self._obs_on else 0
         self._q1 = [-u1 if self._obs_on else 0.0] * n
         self._q2 = [-u2 if self._obs_on else 0.0] * n
@@ -467,8 +483,17 @@ class PCSMCController:
         ref: ReferenceLike,
         applied: tuple[float, float] | None = None,
         ref_next: ReferenceLike | None = None,
+        periods: int = 1,
     ) -> ControlOutput:
         """One control period: measurement at ``t_k`` + reference at ``t_k`` -> ``u_k``.
+
+        ``periods``: the real sample interval since the last step, in control periods (from the
+        stamps; 1 = on time). For ``periods = n > 1`` (a late tick) the observer and the velocity
+        estimate are propagated over the ``n`` periods with the inputs the stage applied (the
+        pairs of the last :meth:`plan`, the last pair held past its end, and ``applied`` for the
+        last period): the perturbation estimate is the constant ``psi`` that explains the
+        measurement after ``n`` periods, and ``Q`` advances by ``beta^n``, so a late sample does
+        not read as a perturbation (:meth:`_gap`).
 
         ``y1, y2`` [m] (``y2`` relative to the carriage), ``v1, v2`` [m/s] or ``None`` (both or
         neither), ``ref`` the end-point reference. ``applied``: the input actually applied over
@@ -533,8 +558,13 @@ class PCSMCController:
                 _finite("v2", v2)
         c1, c2 = self._c
         u1p, u2p = self._u1p, self._u2p
+        gap = periods != 1
+        if gap:
+            if isinstance(periods, bool) or not isinstance(periods, int) or periods < 1:
+                raise InputError(f"periods = {periods!r}: expected an integer >= 1")
+            p1, p2, v1, v2, hist = self._gap(periods, y1, y2, v1, v2, measured, (u1p, u2p))
         # perturbation estimate psi_raw over the last period and the velocity (exact ZOH forms)
-        if measured:
+        elif measured:
             assert v1 is not None and v2 is not None
             p1 = (v1 - c1.phi * self._v1p) / (c1.g * c1.b) - u1p
             p2 = (v2 - c2.phi * self._v2p) / (c2.g * c2.b) - u2p
@@ -549,7 +579,7 @@ class PCSMCController:
             v2 = (c2.phi * dy2 + c2.b * c2.d * (u2p + p2)) / c2.g
         # low-pass Q(s): cascade of exact first-order sections
         if self._obs_on:
-            beta = self._beta
+            beta = self._beta**periods if gap else self._beta
             x1, x2 = p1, p2
             q1, q2 = self._q1, self._q2
             for i in range(self._q_order):
@@ -593,11 +623,95 @@ class PCSMCController:
         self._v1p, self._v2p = v1, v2
         self._u1pp, self._u1p = u1p, u1
         self._u2pp, self._u2p = u2p, u2
+        if gap:  # one-period history consistent with the propagated state (position form)
+            self._y1pp, self._y2pp, self._u1pp, self._u2pp = hist
+        self._r1, self._ra, self._plan = r1, ra, None
         status = ControlStatus.OK if (u1 == r1 and u2 == r2) else ControlStatus.SATURATED
         return ControlOutput(
             (u1, u2),
             status,
             (e, e1, s1, s2, v1, v2, p1, p2, ph1, ph2, us1, us2, un1, un2, r1, r2),
+        )
+
+    def plan(self, accelerations: list[float] | tuple[float, ...]) -> list[float]:
+        """The command over a horizon: ``[u1_k, u2_k, u1_k+1, u2_k+1, ...]`` (flat pairs).
+
+        Call after :meth:`step`; ``accelerations`` are the reference's (period-average)
+        accelerations ``a_r`` [m/s^2] of the periods ``k+1, k+2, ...`` (``len = H - 1``). The
+        first pair is the step's output; each later pair holds the step's feedback and changes
+        the feedforward: ``u1_k+j = sat(u_unsat1_k + (a_r,k+j - a_r,k) / b1)``, ``u2_k+j = u2_k``
+        (the feedforward enters the coarse input only, eq 26: ``b1 u1`` carries ``y_r''``). The
+        plan is kept: a late next sample is propagated with it (``step(periods=n)``).
+        """
+        r1, ra = self._r1, self._ra
+        u2 = self._u2p
+        out = [self._u1p, u2]
+        ib1 = 1.0 / self._c[0].b
+        for a in accelerations:
+            x = r1 + (a - ra) * ib1
+            out.append(1.0 if x > 1.0 else (-1.0 if x < -1.0 else x))
+            out.append(u2)
+        self._plan = out
+        return out
+
+    def _gap(
+        self,
+        n: int,
+        y1: float,
+        y2: float,
+        v1: float | None,
+        v2: float | None,
+        measured: bool,
+        last: tuple[float, float],
+    ) -> tuple[float, float, float, float, tuple[float, float, float, float]]:
+        """Observer + velocity over a sample interval of ``n > 1`` periods.
+
+        Inputs: pair ``min(j, H-1)`` of the last plan in period ``j`` (the stage's horizon rule;
+        the last output held when there is no plan), the last period's replaced by ``last``
+        (``applied`` or the stored output). For each stage the nominal ZOH solution from the
+        previous sample ``(y_p, v_p)`` is linear in a constant ``psi``; ``psi_raw`` is the value
+        that reproduces the measured velocity (or, positions only, the measured position; the
+        velocity estimate then follows from it). Returns ``(psi1, psi2, v1, v2, history)``,
+        ``history`` = the position one period before the sample (back-propagated) and the input
+        of the last period, for the next step's second difference.
+        """
+        plan = self._plan
+        if plan is None:
+            seq = [(last[0], last[1])] * n
+        else:
+            h = len(plan) // 2
+            seq = [(plan[2 * min(j, h - 1)], plan[2 * min(j, h - 1) + 1]) for j in range(n)]
+            seq[-1] = (last[0], last[1])
+        out: list[float] = []
+        hist: list[float] = []
+        for idx, (c, y, v_meas, yp, vp) in enumerate(
+            ((self._c[0], y1, v1, self._y1p, self._v1p), (self._c[1], y2, v2, self._y2p, self._v2p))
+        ):
+            ends = []
+            for psi in (0.0, 1.0):
+                yy, vv = yp, vp
+                for pair in seq:
+                    w = pair[idx] + psi
+                    yy, vv = yy + c.g * vv + c.h * c.b * w, c.phi * vv + c.g * c.b * w
+                ends.append((yy, vv))
+            (ya, va), (yb, vb) = ends
+            if measured:
+                assert v_meas is not None
+                psi_raw = (v_meas - va) / (vb - va)
+                v_est = float(v_meas)
+            else:
+                psi_raw = (y - ya) / (yb - ya)
+                v_est = va + psi_raw * (vb - va)
+            w = seq[-1][idx] + psi_raw
+            v_prev = (v_est - c.g * c.b * w) / c.phi
+            hist.append(y - c.g * v_prev - c.h * c.b * w)
+            out += [psi_raw, v_est]
+        return (
+            out[0],
+            out[2],
+            out[1],
+            out[3],
+            (hist[0], hist[1], seq[-1][0], seq[-1][1]),
         )
 
 
@@ -824,13 +938,25 @@ def _transition_matrix(
     dt: float,
     plant: DualStageModel,
     measured: bool,
+    delay_periods: float = 0.0,
 ) -> FloatArray:
-    """Closed-loop matrix of (plant y1, v1, y2, v2; controller memory) over one period.
+    """Closed-loop matrix of (plant y1, v1, y2, v2; controller memory; delay line) over a period.
 
     The controller is linear (no saturation at these amplitudes, ``y2_ref = 0``, zero reference),
     so the columns are the responses to scaled unit states; floating point is scale invariant,
     so the tiny probe amplitude costs no accuracy.
+
+    Input delay ``D = m + f`` periods (``m`` integer, ``0 <= f < 1``): over period ``k`` the plant
+    gets ``u_{k-m-1}`` on ``[t_k, t_k + f dt)`` and ``u_{k-m}`` on ``[t_k + f dt, t_k+1)``, each
+    segment integrated exactly; the delay line holds the outputs not yet applied. For ``m >= 1``
+    the controller is told the input in effect at the end of the last period (the stage's
+    ``applied`` echo, ``joint_states.effort``), as the realtime node does.
     """
+    m = math.floor(delay_periods + 1e-12)
+    frac = max(0.0, delay_periods - m)
+    if frac < 1e-9:
+        frac = 0.0
+    nq = m + 1 if (m >= 1 or frac > 0.0) else 0  # stored outputs u_{k-1} .. u_{k-nq}
     cfg = dataclasses.replace(
         config,
         velocity_source="measured" if measured else "estimated",
@@ -839,25 +965,36 @@ def _transition_matrix(
     ctrl = PCSMCController.__new__(PCSMCController)
     ctrl._setup(nominal, cfg, dt)
     p1, p2 = _plant_coefs(plant, dt)
-    m = len(ctrl._state_vector())
-    n = 4 + m
+    mc = len(ctrl._state_vector())
+    n = 4 + mc + 2 * nq
     eps = 1.0e-12
     ref = _Ref()
     mat = np.zeros((n, n))
+    segs: list[tuple[int, tuple[_StageCoef, _StageCoef]]] = []  # (input age, coefficients)
+    if nq == 0:
+        segs = [(0, (p1, p2))]
+    else:
+        if frac > 0.0:
+            segs.append((m + 1, _plant_coefs(plant, frac * dt)))
+        segs.append((m, _plant_coefs(plant, (1.0 - frac) * dt)))
     for i in range(n):
         x = [0.0] * n
         x[i] = eps
-        ctrl._load_state(x[4:])
+        ctrl._load_state(x[4 : 4 + mc])
+        q = x[4 + mc :]
+        past = [(q[2 * j], q[2 * j + 1]) for j in range(nq)]  # past[j] = u_{k-1-j}
         y1, v1, y2, v2 = x[:4]
-        out = ctrl.step(y1, y2, v1 if measured else None, v2 if measured else None, ref)
+        applied = past[m] if m >= 1 else None
+        out = ctrl.step(y1, y2, v1 if measured else None, v2 if measured else None, ref, applied)
         if out.status is not ControlStatus.OK:  # pragma: no cover - amplitudes are tiny
             raise RuntimeError("stability probe saturated")
-        w1, w2 = out.u
-        ny1 = y1 + p1.g * v1 + p1.h * p1.b * w1
-        nv1 = p1.phi * v1 + p1.g * p1.b * w1
-        ny2 = y2 + p2.g * v2 + p2.h * p2.b * w2
-        nv2 = p2.phi * v2 + p2.g * p2.b * w2
-        mat[:, i] = np.array([ny1, nv1, ny2, nv2, *ctrl._state_vector()]) / eps
+        for age, (c1, c2) in segs:
+            w1, w2 = out.u if age == 0 else past[age - 1]
+            y1, v1 = y1 + c1.g * v1 + c1.h * c1.b * w1, c1.phi * v1 + c1.g * c1.b * w1
+            y2, v2 = y2 + c2.g * v2 + c2.h * c2.b * w2, c2.phi * v2 + c2.g * c2.b * w2
+        line = [out.u, *past[:-1]] if nq else []
+        flat = [z for pair in line for z in pair]
+        mat[:, i] = np.array([y1, v1, y2, v2, *ctrl._state_vector(), *flat]) / eps
     return mat
 
 
@@ -868,9 +1005,16 @@ def check_stability(
     *,
     plant: DualStageModel | None = None,
     on_unstable: str | None = None,
+    delay_periods: float | None = None,
     stacklevel: int = 2,
 ) -> StabilityReport:
     """Spectral radius of the discrete closed loop; refuse, warn or accept when it is >= 1.
+
+    ``delay_periods`` (default ``config.stability_delay_periods``): the input delay ``D`` the
+    loop must tolerate, in control periods (0 = the command of sample ``k`` applied from
+    ``t_k``, lockstep; 1 = from ``t_k+1``; fractional = latency inside the period). For
+    ``D > 0`` the delays ``0, D/2, D`` are all checked (jitter between on-time and late
+    answers; a necessary condition for the switched loop, the realtime runs are the evidence).
 
     ``plant`` is the true plant. By default the nominal model and the four corners
     ``b_j * (1 +- config.stability_gain_tolerance)`` are checked (robust stability; with the exact
@@ -888,6 +1032,17 @@ def check_stability(
         raise ConfigurationError(
             f"on_unstable = {action!r}: expected one of 'error', 'warn', 'ignore'"
         )
+    delay = config.stability_delay_periods if delay_periods is None else delay_periods
+    if (
+        isinstance(delay, bool)
+        or not isinstance(delay, (int, float))
+        or not math.isfinite(delay)
+        or not 0.0 <= delay <= 4.0
+    ):
+        raise ConfigurationError(
+            f"delay_periods = {delay!r}: expected a finite input delay in [0, 4] control periods"
+        )
+    delays = (0.0,) if delay == 0.0 else (0.0, 0.5 * delay, float(delay))
     kinds = {"auto": (True, False), "measured": (True,), "estimated": (False,)}
     if plant is None:
         tol = config.stability_gain_tolerance
@@ -898,18 +1053,23 @@ def check_stability(
     else:
         plants = [("given plant", _check_model(plant))]
     cases: dict[str, float] = {}
-    for measured in kinds[config.velocity_source]:
-        for label, pl in plants:
-            mat = _transition_matrix(nominal, config, dt, pl, measured)
-            rho_i = float(np.max(np.abs(np.linalg.eigvals(mat))))
-            cases[f"{'measured' if measured else 'estimated'} velocity, {label}"] = rho_i
+    for dly in delays:
+        for measured in kinds[config.velocity_source]:
+            for label, pl in plants:
+                mat = _transition_matrix(nominal, config, dt, pl, measured, dly)
+                rho_i = float(np.max(np.abs(np.linalg.eigvals(mat))))
+                key = f"{'measured' if measured else 'estimated'} velocity, {label}"
+                if delay != 0.0:
+                    key += f", delay {dly:g} periods"
+                cases[key] = rho_i
     worst = max(cases, key=lambda k: cases[k])
     rho = cases[worst]
     stable = rho < 1.0
     lam_dt = config.lambda_end * dt
     q_dt = 2.0 * math.pi * config.observer.q_cutoff_hz * dt
     msg = (
-        f"closed loop at dt = {dt:g} s ({1.0 / dt:g} Hz): spectral radius {rho:.4f} "
+        f"closed loop at dt = {dt:g} s ({1.0 / dt:g} Hz), input delay up to {delay:g} periods: "
+        f"spectral radius {rho:.4f} "
         f"(worst case: {worst}); lambda_end*dt = {lam_dt:.3f} rad/sample, lambda_coarse*dt = "
         f"{config.lambda_coarse * dt:.3f}, observer 2*pi*q_cutoff*dt = {q_dt:.3f}"
     )
@@ -918,6 +1078,7 @@ def check_stability(
         text = (
             f"controller gains are outside the discrete-time stability bound: {msg}; "
             "raise control_rate_hz or lower lambda_end/p_end or observer.q_cutoff_hz "
+            "(or the delay the loop must tolerate, stability_delay_periods) "
             "(see docs/controller.md), "
             "or set on_unstable to 'warn'/'ignore'"
         )
@@ -936,8 +1097,12 @@ def max_stable_gain(
     plant: DualStageModel | None = None,
     rho_max: float = 1.0,
     tol: float = 1.0e-3,
+    delay_periods: float | None = None,
 ) -> float:
     """Largest end-point gain ``lambda_end = p_end`` [rad/s] with spectral radius < ``rho_max``.
+
+    ``delay_periods``: the input delay checked (default ``config.stability_delay_periods``,
+    see :func:`check_stability`).
 
     Bisection (relative tolerance ``tol``) with the other settings of ``config`` kept; returns 0
     if even the smallest end-point gain tried (1 rad/s) is not stable (e.g. the coarse loop or the
@@ -946,7 +1111,9 @@ def max_stable_gain(
 
     def rho(lam: float) -> float:
         cfg = dataclasses.replace(config, lambda_end=lam, p_end=lam, on_unstable="ignore")
-        return check_stability(nominal, cfg, dt, plant=plant, on_unstable="ignore").spectral_radius
+        return check_stability(
+            nominal, cfg, dt, plant=plant, on_unstable="ignore", delay_periods=delay_periods
+        ).spectral_radius
 
     lo, hi = 1.0, 1.0e5
     if rho(lo) >= rho_max:

@@ -34,6 +34,7 @@ from .metrics import RunData
 from .model import DualStageModel
 from .plant import DualStagePlant, PlantConfig
 from .spec import param, validate
+from .timing import DelayConfig, InputSchedule, LateTicks
 from .trajectory import ReferenceGenerator, RefSample, TrajectoryConfig
 
 __all__ = ["RunData", "SimConfig", "period_ns", "sample_count", "simulate"]
@@ -55,6 +56,7 @@ class SimConfig:
     trajectory: TrajectoryConfig = field(default_factory=TrajectoryConfig)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     plant: PlantConfig = field(default_factory=PlantConfig)
+    delay: DelayConfig = field(default_factory=DelayConfig)
     duration_s: float = param(
         0.0, "simulated duration (0 = end of the reference + tail_s)", unit="s", lo=0.0, hi=3600.0
     )
@@ -124,6 +126,8 @@ def simulate(cfg: SimConfig) -> RunData:
     ctrl = PCSMCController(cfg.nominal, cfg.controller, dt)
     labels = tuple(ctrl.INTERNAL_LABELS)
 
+    if cfg.delay.active:
+        return _simulate_delayed(cfg, ref, n, plant, ctrl)
     # one flat record list per run (list.extend + one numpy conversion is the cheapest way to
     # collect per-step Python floats): y1, y2, yr, vr, ar, u1, u2, psi1, psi2 per step
     rec: list[float] = []
@@ -140,6 +144,72 @@ def simulate(cfg: SimConfig) -> RunData:
         rec_add((m.y1, m.y2, r.position, r.velocity, r.acceleration, u[0], u[1], p[0], p[1]))
         flat_add(out.internals)
 
+    arr = np.array(rec, dtype=np.float64).reshape(n, 9)
+    return RunData(
+        t=(np.arange(n, dtype=np.int64) * dt_ns * 1e-9).astype(np.float64),
+        y1=arr[:, 0].copy(),
+        y2=arr[:, 1].copy(),
+        yr=arr[:, 2].copy(),
+        vr=arr[:, 3].copy(),
+        ar=arr[:, 4].copy(),
+        u=arr[:, 5:7].copy(),
+        internals=np.array(flat, dtype=np.float64).reshape(n, len(labels)),
+        internal_labels=labels,
+        psi=arr[:, 7:9].copy(),
+        info=_run_info(cfg, ref),
+    )
+
+
+def _simulate_delayed(
+    cfg: SimConfig,
+    ref: ReferenceGenerator | _StepReference,
+    n: int,
+    plant: DualStagePlant,
+    ctrl: PCSMCController,
+) -> RunData:
+    """The loop with the delay model ``cfg.delay`` (core.timing): the stage applies the horizon
+    rule with ``D = delay.periods``; a late tick (seeded) integrates ``late_tick_periods``
+    periods before the next sample. The controller steps at the samples only (``periods`` = the
+    real interval), is told the input applied over the last period (``joint_states.effort``, as
+    the realtime node is) and plans ``horizon_periods`` pairs from the reference samples ahead
+    (the trajectory node's ``lead_periods``). Every period is recorded (state, reference, the
+    input applied); ``internals`` are those of the last controller step."""
+    dt_ns = cfg.period_ns
+    labels = tuple(ctrl.INTERNAL_LABELS)
+    horizon = cfg.controller.horizon_periods
+    sched = InputSchedule(cfg.delay.periods)
+    late = LateTicks(cfg.delay)
+    rec: list[float] = []
+    flat: list[float] = []
+    sample = ref.sample
+    k = 0
+    last = -1
+    internals: tuple[float, ...] = ()
+    while k < n:
+        m = plant.measure()
+        r = sample(k * dt_ns * 1e-9)
+        applied = plant.applied if last >= 0 else None
+        out = ctrl.step(m.y1, m.y2, m.v1, m.v2, r, applied, periods=1 if last < 0 else k - last)
+        internals = out.internals
+        if horizon > 1:
+            acc = [sample((k + j) * dt_ns * 1e-9).acceleration for j in range(1, horizon)]
+            pairs: list[float] | tuple[float, float] = ctrl.plan(acc)
+        else:
+            pairs = out.u
+        sched.push(k, pairs)
+        last = k
+        for j in range(late.next()):
+            if k >= n:
+                break
+            if j:
+                m = plant.measure()
+                r = sample(k * dt_ns * 1e-9)
+            u1, u2 = sched.input_for(k)
+            plant.step(u1, u2)
+            p = plant.perturbation
+            rec.extend((m.y1, m.y2, r.position, r.velocity, r.acceleration, u1, u2, p[0], p[1]))
+            flat.extend(internals)
+            k += 1
     arr = np.array(rec, dtype=np.float64).reshape(n, 9)
     return RunData(
         t=(np.arange(n, dtype=np.int64) * dt_ns * 1e-9).astype(np.float64),

@@ -79,6 +79,7 @@ class TrajectoryNodeConfig:
     rt_priority: int
     outage_periods: int = 50
     wait_for_recorder: bool = False
+    lead_periods: int = 1
 
 
 def _specs() -> dict[str, Any]:
@@ -97,6 +98,15 @@ def _specs() -> dict[str, Any]:
         "reference then follows the measured state; it re-plans from there when commands resume)",
         lo=1,
         hi=100000,
+    )
+    specs["lead_periods"] = node_spec(
+        "lead_periods",
+        1,
+        "realtime: publish each sample this many control periods ahead of its time (at least "
+        "the controller's horizon_periods, so a command's planned pairs carry the reference's "
+        "feedforward; 1 = the next sample of the grid)",
+        lo=1,
+        hi=32,
     )
     specs["wait_for_recorder"] = recorder_spec()
     return specs
@@ -118,6 +128,7 @@ def _build(v: Mapping[str, Any]) -> TrajectoryNodeConfig:
         int(v["rt_priority"]),
         outage_periods=int(v["outage_periods"]),
         wait_for_recorder=bool(v["wait_for_recorder"]),
+        lead_periods=int(v["lead_periods"]),
     )
 
 
@@ -259,11 +270,12 @@ class TrajectoryGenerator(Node):
             stamp = now
             fill_reference(self._msg, stamp, gen.sample(0.0))
         else:
-            # the sample for the next time of the stage's grid t0 + k * period that is at least
-            # half a period ahead: it reaches the controller before the state of that time,
-            # which then uses it as is (no propagation), as in lockstep
+            # the sample for the time of the stage's grid t0 + k * period that is at least
+            # lead_periods - 1/2 periods ahead: it reaches the controller before the state of
+            # that time, which then uses it as is (no propagation), as in lockstep, and the
+            # samples ahead give the command's horizon its feedforward
             pns = self.cfg.period_ns
-            k = (now - t0 + pns // 2) // pns + 1
+            k = (now - t0 + pns // 2) // pns + self.cfg.lead_periods
             stamp = t0 + k * pns
             fill_reference(self._msg, stamp, gen.sample(k * pns * 1e-9))
         self._last_stamp = stamp
