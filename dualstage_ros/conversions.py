@@ -10,6 +10,13 @@ Stamps are integer nanoseconds (``stamp_ns``), as ``builtin_interfaces/Time`` (s
 (size 2, stride 2). The controller also echoes the stamp of the state it answers in
 ``layout.dim[1]`` (label ``"stamp"``, ``size = sec``, ``stride = nanosec``); it is optional for
 other publishers (a command without it is taken as the answer to the newest state).
+
+Horizon (issue 8): a command may carry the input of the next ``H`` periods,
+``data = [u1_k, u2_k, u1_k+1, u2_k+1, ..., u1_k+H-1, u2_k+H-1]`` (``2 H`` values, period after
+period from the period of the answered sample), announced by ``layout.dim[2]`` with label
+``"horizon"``, ``size = H``, ``stride = 2``. The first pair is the command as before (a driver
+that reads only ``data[0:2]`` is unaffected); without the ``"horizon"`` dim a command has one
+pair (``H = 1``). The stage applies the pairs by the rule of ``core.timing``.
 """
 
 from __future__ import annotations
@@ -30,12 +37,15 @@ from .drivers.base import StageSample
 __all__ = [
     "COMMAND_LABEL",
     "ENDPOINT_NAME",
+    "HORIZON_LABEL",
     "JOINT_NAMES",
     "STAMP_LABEL",
     "command_data",
+    "command_horizon",
     "command_stamp_ns",
     "fill_clock",
     "fill_command",
+    "fill_command_plan",
     "fill_internals",
     "fill_joint_states",
     "fill_reference",
@@ -57,6 +67,7 @@ JOINT_NAMES: tuple[str, str] = ("coarse", "fine")
 ENDPOINT_NAME = "endpoint"
 COMMAND_LABEL = "u1,u2"
 STAMP_LABEL = "stamp"
+HORIZON_LABEL = "horizon"
 _NS = 1_000_000_000
 
 
@@ -198,22 +209,52 @@ def reference_from_msg(msg: JointState) -> tuple[int, RefSample]:
 
 
 # ----------------------------------------------------------------------------- command
-def make_command() -> Float64MultiArray:
-    """Preallocated ``command``: data [u1, u2], dim[0] "u1,u2", dim[1] "stamp" (sec, nanosec)."""
+def make_command(horizon: int = 1) -> Float64MultiArray:
+    """Preallocated ``command``: data [u1, u2] (``horizon`` pairs), dim[0] "u1,u2", dim[1]
+    "stamp" (sec, nanosec) and, for ``horizon > 1``, dim[2] "horizon" (size H, stride 2)."""
+    if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:
+        raise InputError(f"horizon = {horizon!r}: expected an integer >= 1 (pairs per command)")
     msg = Float64MultiArray()
-    msg.layout.dim = [
+    dims = [
         MultiArrayDimension(label=COMMAND_LABEL, size=2, stride=2),
         MultiArrayDimension(label=STAMP_LABEL, size=0, stride=0),
     ]
-    msg.data = array("d", (0.0, 0.0))
+    if horizon > 1:
+        dims.append(MultiArrayDimension(label=HORIZON_LABEL, size=horizon, stride=2))
+    msg.layout.dim = dims
+    msg.data = array("d", [0.0] * (2 * horizon))
     return msg
 
 
-def fill_command(msg: Float64MultiArray, u1: float, u2: float, stamp_ns: int) -> None:
-    """Fill ``command`` with normalized inputs and the stamp of the state it answers."""
+def fill_command_plan(msg: Float64MultiArray, pairs: Sequence[float], stamp_ns: int) -> None:
+    """Fill a horizon ``command`` (``make_command(H)``) with the flat pairs of
+    ``PCSMCController.plan`` (``2 H`` values) and the stamp of the state it answers."""
     d = msg.data
-    d[0] = u1
-    d[1] = u2
+    if len(pairs) != len(d):
+        raise InputError(f"command plan of {len(pairs)} values: expected {len(d)} (2 x horizon)")
+    for i, x in enumerate(pairs):
+        d[i] = x
+    sec, nsec = divmod(stamp_ns, _NS)
+    st = msg.layout.dim[1]
+    st.size = sec
+    st.stride = nsec
+
+
+def command_horizon(msg: Float64MultiArray) -> int:
+    """Pairs the command announces (``layout.dim[2]`` labelled ``"horizon"``), else 1."""
+    dims = msg.layout.dim
+    if len(dims) >= 3 and dims[2].label == HORIZON_LABEL:
+        return int(dims[2].size)
+    return 1
+
+
+def fill_command(msg: Float64MultiArray, u1: float, u2: float, stamp_ns: int) -> None:
+    """Fill ``command`` with normalized inputs and the stamp of the state it answers (a
+    horizon command gets ``(u1, u2)`` in every pair: held)."""
+    d = msg.data
+    for i in range(0, len(d), 2):
+        d[i] = u1
+        d[i + 1] = u2
     sec, nsec = divmod(stamp_ns, _NS)
     st = msg.layout.dim[1]
     st.size = sec

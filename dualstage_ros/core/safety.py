@@ -4,9 +4,10 @@ Every check here is a plain function or a small state machine over integer nanos
 stage host, the controller and any hardware driver can use the same rules, and the rules can be
 unit-tested without DDS.
 
-- :func:`check_command` -- a command ``[u1, u2]`` is accepted only if it has exactly two finite
-  elements with ``|u_j| <= limit`` (normalized input, limit <= 1). A refused command never reaches
-  the driver: the host holds zero input and reports the reason.
+- :func:`check_command` -- a command ``[u1, u2]`` (or ``H`` such pairs, the horizon) is accepted
+  only if it has exactly ``2 H`` finite elements with ``|u_j| <= limit`` (normalized input,
+  limit <= 1). A refused command never reaches the driver: the host holds zero input and reports
+  the reason.
 - :func:`check_measurement` -- a ``joint_states`` sample is accepted only if it names
   ``[coarse, fine]`` in that order, has two finite positions, zero or two finite velocities and a
   stamp strictly later than the last accepted one.
@@ -77,18 +78,28 @@ class CommandCheck(Enum):
     OUT_OF_RANGE = "out of range"
 
 
-def check_command(data: Sequence[float], limit: float = 1.0) -> CommandCheck:
-    """Validate a command ``data = [u1, u2]``: length 2, finite, ``|u_j| <= limit``.
+def check_command(data: Sequence[float], limit: float = 1.0, pairs: int = 1) -> CommandCheck:
+    """Validate a command ``data = [u1, u2]`` (or ``pairs`` pairs ``[u1, u2, u1', u2', ...]``,
+    the horizon of ``conversions``): length ``2 * pairs``, every value finite and within
+    ``|u| <= limit``.
 
     Checks in that order, so ``[nan]`` is ``WRONG_LENGTH`` and ``[nan, 2.0]`` is ``NOT_FINITE``.
-    Nothing is clipped: an out-of-range command is refused, not limited.
+    Nothing is clipped: an out-of-range command is refused, not limited (a bad planned pair
+    refuses the whole command).
     """
-    if len(data) != 2:
+    if pairs < 1 or len(data) != 2 * pairs:
         return CommandCheck.WRONG_LENGTH
-    u1, u2 = float(data[0]), float(data[1])
-    if not (math.isfinite(u1) and math.isfinite(u2)):
+    if pairs == 1:
+        u1, u2 = float(data[0]), float(data[1])
+        if not (math.isfinite(u1) and math.isfinite(u2)):
+            return CommandCheck.NOT_FINITE
+        if abs(u1) > limit or abs(u2) > limit:
+            return CommandCheck.OUT_OF_RANGE
+        return CommandCheck.OK
+    vals = [float(x) for x in data]
+    if not all(math.isfinite(x) for x in vals):
         return CommandCheck.NOT_FINITE
-    if abs(u1) > limit or abs(u2) > limit:
+    if any(abs(x) > limit for x in vals):
         return CommandCheck.OUT_OF_RANGE
     return CommandCheck.OK
 

@@ -108,15 +108,19 @@ class InputSchedule:
             del cmds[: len(cmds) - (d + 2)]
         return True
 
-    def input_for(self, m: int) -> tuple[float, float]:
+    def __len__(self) -> int:
+        """Commands held."""
+        return len(self._cmds)
+
+    def input_for(self, m: int, default: tuple[float, float] = (0.0, 0.0)) -> tuple[float, float]:
         """Input of period ``m``: newest command ``k`` with ``k + D <= m``, pair
-        ``min(m - k - D, H - 1)``; ``(0, 0)`` before any."""
+        ``min(m - k - D, H - 1)``; ``default`` (zero) before any."""
         d = self.delay
         for k, pairs in reversed(self._cmds):
             if k + d <= m:
                 j = min(m - k - d, len(pairs) // 2 - 1)
                 return pairs[2 * j], pairs[2 * j + 1]
-        return 0.0, 0.0
+        return default
 
 
 class LateTicks:

@@ -8,6 +8,11 @@ the emergency stop, diagnostics and the topic contract, so a driver stays small:
   node parameters named by :meth:`StageDriver.parameter_specs`),
 - ``read()`` returns the latest :class:`StageSample`,
 - ``write(u1, u2)`` sets the normalized inputs (already finite and within [-1, 1]),
+- ``write_horizon(pairs, start_ns, period_ns)`` (optional) hands over a command's horizon
+  ``[u1, u2, u1', u2', ...]``: pair ``j`` is for the period starting ``start_ns + j period_ns``
+  on the driver's clock (the rule of ``core.timing``: hold the last pair past the end); the
+  default writes the first pair, so a driver that plays the horizon on its own clock overrides
+  it and a simple one needs nothing,
 - ``advance(period_ns)`` integrates one period (simulated drivers only, ``simulated = True``),
 - ``stop()`` zeroes the output at once (idempotent), ``close()`` releases the device,
 - ``status()`` gives key/values for ``/diagnostics``.
@@ -21,7 +26,7 @@ from __future__ import annotations
 
 import importlib
 from abc import ABC, abstractmethod
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from importlib import metadata
 from typing import Any
@@ -77,6 +82,13 @@ class StageDriver(ABC):
     @abstractmethod
     def write(self, u1: float, u2: float) -> None:
         """Set the normalized inputs (the host has checked them: finite, |u| <= 1)."""
+
+    def write_horizon(self, pairs: Sequence[float], start_ns: int, period_ns: int) -> None:
+        """A command's horizon (flat pairs, checked like :meth:`write`): pair ``j`` drives the
+        period from ``start_ns + j * period_ns`` [ns, the stamps of :meth:`read`]; past the end
+        the last pair holds. Default: ``write`` the first pair (drivers without a clock of
+        their own)."""
+        self.write(pairs[0], pairs[1])
 
     def advance(self, period_ns: int) -> None:  # noqa: B027 - optional for hardware
         """Integrate one period (simulated drivers); hardware drivers ignore it."""

@@ -45,6 +45,7 @@ from std_msgs.msg import Float64MultiArray
 from .. import qos
 from ..conversions import (
     fill_command,
+    fill_command_plan,
     fill_internals,
     joint_states_to_sample,
     make_command,
@@ -82,6 +83,9 @@ __all__ = ["ControllerNodeConfig", "PCSMCControllerNode", "main"]
 NODE_NAME = "pcsmc_controller"
 #: realtime: a reference sample is propagated over at most this many periods
 _PROPAGATION_PERIODS = 3
+#: a sample interval longer than this many periods restarts the controller (bumpless) instead
+#: of propagating the observer over the gap
+_MAX_GAP_PERIODS = 50
 
 
 @dataclass(frozen=True)
@@ -145,6 +149,15 @@ def _build(v: Mapping[str, Any]) -> ControllerNodeConfig:
     )
 
 
+def _applied(sample: Any) -> tuple[float, float] | None:
+    """The input the stage applied over the last period (``joint_states.effort``), or ``None``
+    when not reported (NaN)."""
+    a = sample.applied
+    if not (a[0] == a[0] and a[1] == a[1]):
+        return None
+    return (a[0], a[1])
+
+
 def _refusal_reason(msg: JointState) -> str:
     """A bounded key for a malformed ``joint_states`` (``core.safety.check_measurement``)."""
     try:
@@ -188,7 +201,9 @@ class PCSMCControllerNode(Node):
         self.propagated = 0  # realtime: states answered with a propagated reference
         self._prop_limit_s = _PROPAGATION_PERIODS * cfg.period_ns * 1e-9
         self.refused: dict[str, int] = {}
-        self._cmd = make_command()
+        self._horizon = cfg.controller.horizon_periods
+        self._cmd = make_command(self._horizon)
+        self._last_stamp = -1  # stamp of the last state stepped (sample interval)
         self._state_msg = make_internals(INTERNAL_LABELS)
         self._pub_cmd = self.create_publisher(Float64MultiArray, "command", qos.COMMAND)
         self._pub_state = self.create_publisher(
@@ -207,6 +222,7 @@ class PCSMCControllerNode(Node):
         self._saturated = 0
         self._held_zero = False  # the watchdog zeroed the command; next valid state resets
         self._readers_ok = False  # readers matched before the first command (_gate_readers)
+        self._plan_filled = False  # the horizon command is filled for the next _publish
         self._refused_reported = 0
         if not self.lockstep:  # checked every half timeout: zero within 1.5x watchdog_periods
             check_ns = cfg.period_ns * max(1, cfg.watchdog_periods // 2)
@@ -245,10 +261,33 @@ class PCSMCControllerNode(Node):
         ):
             self.get_logger().warning("readers of command/controller_state not matched after 5 s")
 
+    def _future_accelerations(self, stamp: int, ref: RefSample) -> list[float]:
+        """Feedforward of the periods after ``stamp``: the reference samples received for those
+        stamps (realtime: the trajectory node publishes ``lead_periods`` ahead), the last known
+        acceleration held where a sample is missing."""
+        pns = self.cfg.period_ns
+        refs = self._refs
+        acc = ref.acceleration
+        out = []
+        for j in range(1, self._horizon):
+            r = refs.get(stamp + j * pns)
+            if r is not None:
+                acc = r.acceleration
+            out.append(acc)
+        return out
+
+    def _publish_plan(self, pairs: Sequence[float], stamp: int) -> None:
+        """Fill the horizon command; :meth:`_publish` then sends it (``_plan_filled``)."""
+        fill_command_plan(self._cmd, pairs, stamp)
+        self._plan_filled = True
+
     def _publish(self, u1: float, u2: float, stamp: int, internals: Sequence[float] | None) -> None:
         if not self._readers_ok:
             self._gate_readers()
-        fill_command(self._cmd, u1, u2, stamp)
+        if self._plan_filled:
+            self._plan_filled = False
+        else:
+            fill_command(self._cmd, u1, u2, stamp)
         self._send_cmd()
         self._answered = stamp
         self._last_u = (u1, u2)
@@ -264,21 +303,34 @@ class PCSMCControllerNode(Node):
             self._held_zero = False
             self._started = False
             applied = None
+        stamp = sample.stamp_ns
+        pns = self.cfg.period_ns
+        # the real sample interval in periods (the stamps say when each sample was taken)
+        periods = 1
+        if self._started and self._last_stamp >= 0:
+            periods = max(1, (stamp - self._last_stamp + pns // 2) // pns)
+            if periods > _MAX_GAP_PERIODS:  # an outage, not a late tick: restart there
+                self._started = False
+                periods = 1
         if not self._started:
             self.ctrl.reset(y1, y2)
             self._started = True
+            applied = None
         try:
             if vel is None:
-                out = self.ctrl.step(y1, y2, None, None, ref, applied)
+                out = self.ctrl.step(y1, y2, None, None, ref, applied, periods=periods)
             else:
-                out = self.ctrl.step(y1, y2, vel[0], vel[1], ref, applied)
+                out = self.ctrl.step(y1, y2, vel[0], vel[1], ref, applied, periods=periods)
         except DualStageError as exc:  # e.g. velocity required but absent
-            self._refuse(str(exc), sample.stamp_ns)
+            self._refuse(str(exc), stamp)
             return
+        self._last_stamp = stamp
         self._last_y = (y1, y2)
         self.steps += 1
         u = out.u
-        self._publish(u[0], u[1], sample.stamp_ns, out.internals)
+        if self._horizon > 1:
+            self._publish_plan(self.ctrl.plan(self._future_accelerations(stamp, ref)), stamp)
+        self._publish(u[0], u[1], stamp, out.internals)
         t_out = time.monotonic_ns()
         self._wd.feed(t_out)
         self._stats.tick(t_out)
@@ -310,7 +362,7 @@ class PCSMCControllerNode(Node):
                 self._state_pending = sample
                 return
             self._state_pending = None
-            self._step(sample, ref, None)
+            self._step(sample, ref, _applied(sample) if self._started else None)
             if self._refs:
                 self._refs = {k: r for k, r in self._refs.items() if k > stamp}
             return
@@ -334,10 +386,7 @@ class PCSMCControllerNode(Node):
         if len(refs) > 8:
             for k in [k for k in refs if k < stamp]:
                 del refs[k]
-        applied = sample.applied
-        if not (applied[0] == applied[0] and applied[1] == applied[1]):  # NaN: not reported
-            applied = None
-        self._step(sample, ref, applied if self._started else None)
+        self._step(sample, ref, _applied(sample) if self._started else None)
 
     def _on_reference(self, msg: JointState) -> None:
         try:
@@ -365,7 +414,7 @@ class PCSMCControllerNode(Node):
         pending = self._state_pending
         if pending is not None and pending.stamp_ns == stamp:
             self._state_pending = None
-            self._step(pending, ref, None)
+            self._step(pending, ref, _applied(pending) if self._started else None)
             return
         self._refs[stamp] = ref
         if len(self._refs) > 1000:  # bounded: drop the oldest
@@ -412,6 +461,9 @@ class PCSMCControllerNode(Node):
         if cfg.watchdog_periods != self.cfg.watchdog_periods:
             self._wd = Watchdog(cfg.watchdog_periods, cfg.period_ns)
         self.cfg = cfg
+        if cfg.controller.horizon_periods != self._horizon:
+            self._horizon = cfg.controller.horizon_periods
+            self._cmd = make_command(self._horizon)
         ctrl = PCSMCController(cfg.nominal, cfg.controller, cfg.period_ns * 1e-9)
         if self._started:
             ctrl.reset(self._last_y[0], self._last_y[1], self._last_u[0], self._last_u[1])

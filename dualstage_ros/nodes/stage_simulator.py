@@ -40,7 +40,7 @@ from __future__ import annotations
 import sys
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from rclpy.duration import Duration
@@ -52,6 +52,7 @@ from std_srvs.srv import Trigger
 
 from .. import qos
 from ..conversions import (
+    command_horizon,
     command_stamp_ns,
     fill_clock,
     fill_joint_states,
@@ -68,7 +69,8 @@ from ..core.safety import (
     clip_into_stop,
 )
 from ..core.simulate import period_ns
-from ..core.spec import ParamSpec, flat_specs
+from ..core.spec import ParamSpec, flat_specs, from_flat
+from ..core.timing import DelayConfig, InputSchedule
 from ..diagnostics import DiagnosticsPublisher, LoopStats, NodeHealth, health_status
 from ..drivers.base import DriverError, StageDriver, load_driver
 from ..params import ParameterGuard, _overrides, node_spec
@@ -105,6 +107,7 @@ class StageHostConfig:
     rt_priority: int
     safety: SafetyConfig
     driver_params: Mapping[str, Any]
+    delay: DelayConfig = field(default_factory=DelayConfig)
 
 
 class LatencyHistogram:
@@ -182,6 +185,7 @@ def host_specs() -> dict[str, ParamSpec]:
         "(lockstep always waits)",
     )
     specs.update(flat_specs(SafetyConfig))
+    specs.update(flat_specs(DelayConfig, "delay."))  # the delay model (core.timing)
     return specs
 
 
@@ -225,13 +229,21 @@ class StageSimulator(LifecycleNode):
                 int(v["rt_priority"]),
                 safety,
                 {k: v[k] for k in dnames},
+                from_flat(DelayConfig, {k: v[k] for k in v if k.startswith("delay.")}, "delay."),
             )
 
         self.params = ParameterGuard(
             self,
             specs,
             build,
-            read_only=("control_rate_hz", "mode", "driver", "rt_priority", *dnames),
+            read_only=(
+                "control_rate_hz",
+                "mode",
+                "driver",
+                "rt_priority",
+                *dnames,
+                *flat_specs(DelayConfig, "delay."),
+            ),
             on_change=self._on_params,
         )
         self.cfg: StageHostConfig = self.params.config
@@ -272,6 +284,8 @@ class StageSimulator(LifecycleNode):
         self._idle = 0
         self._ready_checks = 0
         self._cmd_stamp = -1  # realtime: stamp of the newest command applied
+        # the horizon rule with the delay model (core.timing): input of each period integrated
+        self._sched = InputSchedule(self.cfg.delay.periods)
         self.ticks = 0
         self.latency = LatencyHistogram()
         self.stats = LoopStats()
@@ -369,6 +383,7 @@ class StageSimulator(LifecycleNode):
         if self.driver is not None:
             self.driver.stop()
             self._u = (0.0, 0.0)
+        self._sched.clear()
 
     def _close(self) -> None:
         for ent, destroy in (
@@ -484,18 +499,14 @@ class StageSimulator(LifecycleNode):
             return
         stamp = command_stamp_ns(msg)
         data = msg.data
-        check = check_command(data, self.cfg.safety.command_limit)
+        pairs = command_horizon(msg)
+        check = check_command(data, self.cfg.safety.command_limit, pairs)
+        plan: Sequence[float]
         if check is _OK:
-            u1 = data[0]
-            u2 = data[1]
+            plan = data
         else:
             self._refuse(check.value)
-            u1 = u2 = 0.0
-        if self.estop.active:
-            self.estop_ignored += 1
-            u1 = u2 = 0.0
-        elif u2 != 0.0 and self._stroke is not None:
-            u2 = self._clip_fine(u2)
+            plan = (0.0, 0.0)
         if self.lockstep:
             if not self._waiting or (stamp is not None and stamp != self._pub_stamp):
                 self.stale_commands += 1
@@ -503,6 +514,15 @@ class StageSimulator(LifecycleNode):
             self._waiting = False
             drv = self.driver
             assert drv is not None
+            # the input of period k: the horizon rule with the delay model (D = 0, H = 1: the
+            # command itself)
+            self._sched.push(self.k, plan)
+            u1, u2 = self._sched.input_for(self.k)
+            if self.estop.active:
+                self.estop_ignored += 1
+                u1 = u2 = 0.0
+            elif u2 != 0.0 and self._stroke is not None:
+                u2 = self._clip_fine(u2)
             drv.write(u1, u2)
             drv.advance(self.cfg.period_ns)
             k = self.k
@@ -536,15 +556,22 @@ class StageSimulator(LifecycleNode):
             lat = now - self._sent_mono
             self.latency.add(lat)
             self.stats.latency(lat)
+        if self.estop.active:
+            self.estop_ignored += 1
+            plan = (0.0, 0.0)
+        pns = self.cfg.period_ns
+        # the period of the answered sample on the stage's grid (no stamp: the newest sample)
+        k_cmd = self._rt_k if stamp is None else (stamp - self._epoch0 + pns // 2) // pns
         if check is _OK:
-            self._u = (u1, u2)
             self._watchdog.feed(now)
-            if self.driver is not None and not self.driver.simulated:
-                self.driver.write(u1, u2)
-        else:
-            self._u = (0.0, 0.0)
-            if self.driver is not None and not self.driver.simulated:
-                self.driver.write(0.0, 0.0)
+        self._sched.push(k_cmd, plan)
+        self._u = (plan[0], plan[1])
+        drv = self.driver
+        if drv is not None and not drv.simulated:
+            if self._stroke is not None and not self.estop.active:
+                plan = self._clip_plan(plan)
+            start = (stamp if stamp is not None else self._pub_stamp) + self._sched.delay * pns
+            drv.write_horizon(plan, start, pns)
 
     def _refuse(self, reason: str) -> None:
         n = self.refused.get(reason, 0) + 1
@@ -580,11 +607,10 @@ class StageSimulator(LifecycleNode):
         expired = self._watchdog.expired(now) and self._pub_stamp >= 0
         pns = self.cfg.period_ns
         if drv.simulated:
-            u1, u2 = (0.0, 0.0) if expired or self.estop.active else self._u
-            if u2 != 0.0 and self._stroke is not None:
-                u2 = self._clip_fine(u2)
+            hold = expired or self.estop.active
             # simulated time follows the wall clock: a late tick integrates every period that
-            # has passed (input held, as hardware would), each skipped period is an overrun
+            # has passed, each with the input the horizon rule gives it (the newest command's
+            # pair planned for that period, core.timing); each skipped period is an overrun
             if self._pub_stamp < 0:  # first tick: publish sample 0, time starts now
                 self._wall0 = now
                 self._epoch0 = time.time_ns()
@@ -593,8 +619,12 @@ class StageSimulator(LifecycleNode):
                 n = 1 if n < 1 else min(n, 1000)
                 if n > 1:
                     self.overruns += n - 1
-                drv.write(u1, u2)
-                for _ in range(n):
+                sched = self._sched
+                for j in range(n):
+                    u1, u2 = (0.0, 0.0) if hold else sched.input_for(self._rt_k + j)
+                    if u2 != 0.0 and self._stroke is not None:
+                        u2 = self._clip_fine(u2)
+                    drv.write(u1, u2)
                     drv.advance(pns)
                 self._rt_k += n
         elif expired:
@@ -659,6 +689,14 @@ class StageSimulator(LifecycleNode):
             use = abs(sample.positions[1]) / self._stroke
             if use > self.stroke_use:
                 self.stroke_use = use
+
+    def _clip_plan(self, plan: Sequence[float]) -> list[float]:
+        """:meth:`_clip_fine` on the fine input of every pair of a horizon."""
+        out = list(plan)
+        for i in range(1, len(out), 2):
+            if out[i] != 0.0:
+                out[i] = self._clip_fine(out[i])
+        return out
 
     def _clip_fine(self, u2: float) -> float:
         """Remove a fine input that pushes further into the end stop (``clip_into_stop``)."""
