@@ -136,3 +136,10 @@ def test_start_gate_holds_until_every_condition_holds() -> None:
 def test_start_gate_without_conditions_opens_at_once_in_lockstep() -> None:
     gate = StartGate(arm=False)
     assert gate.try_open({}, armed=False)
+
+
+def test_start_stamp_respects_a_minimum_lead() -> None:
+    mon = ArmingMonitor(ArmingConfig(T, arm_periods=0, lead_periods=2))
+    _feed(mon, 0)
+    assert mon.start_stamp_ns(6) == S0 + 6 * T
+    assert mon.start_stamp_ns(1) == S0 + 2 * T

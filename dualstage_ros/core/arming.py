@@ -157,11 +157,13 @@ class ArmingMonitor:
         self.counts[verdict.value] = self.counts.get(verdict.value, 0) + 1
         return verdict
 
-    def start_stamp_ns(self) -> int:
-        """The grid stamp the first move starts at: ``s_last + lead_periods * T`` [ns]."""
+    def start_stamp_ns(self, min_lead_periods: int = 0) -> int:
+        """The grid stamp the first move starts at: ``s_last + L * T`` [ns] with
+        ``L = max(lead_periods, min_lead_periods)``."""
         if self.last_stamp_ns < 0:
             raise ConfigurationError("start stamp: no state seen yet (expected a joint_states)")
-        return self.last_stamp_ns + self.cfg.lead_periods * self.cfg.period_ns
+        lead = max(self.cfg.lead_periods, min_lead_periods)
+        return self.last_stamp_ns + lead * self.cfg.period_ns
 
     def summary(self) -> str:
         """``"armed after 212 periods (clean 200 ...)"`` for logs."""

@@ -10,7 +10,7 @@ average over the control period that starts at the stamp, ``(v_r(t + dt) - v_r(t
 - realtime: on a steady wall-clock timer at ``control_rate_hz``, stamped with the wall-clock time
   (``time.time_ns()``, the stage's clock). The reference rests at the start position until the
   start gate opens (below); its time axis then starts at a grid stamp of the stage a few periods
-  ahead (``t_start = s_last + start_lead_periods * T``).
+  ahead (``t_start = s_last + max(start_lead_periods, lead_periods + 1) * T``).
 
 Start gate (``core.arming``, docs/nodes.md "Arm before moving"): the first move is held until
 
@@ -105,6 +105,7 @@ class TrajectoryNodeConfig:
     arm_timeout_s: float = 10.0
     start_when_subscribed: tuple[tuple[str, int], ...] = ()
     wait_for_start: bool = False
+    lead_periods: int = 1
 
 
 def _specs() -> dict[str, Any]:
@@ -123,6 +124,15 @@ def _specs() -> dict[str, Any]:
         "reference then follows the measured state; it re-plans from there when commands resume)",
         lo=1,
         hi=100000,
+    )
+    specs["lead_periods"] = node_spec(
+        "lead_periods",
+        1,
+        "realtime: publish each sample this many control periods ahead of its time (at least "
+        "the controller's horizon_periods, so a command's planned pairs carry the reference's "
+        "feedforward; 1 = the next sample of the grid)",
+        lo=1,
+        hi=32,
     )
     specs["wait_for_recorder"] = recorder_spec()
     specs["arm_periods"] = node_spec(
@@ -201,6 +211,7 @@ def _build(v: Mapping[str, Any]) -> TrajectoryNodeConfig:
         arm_timeout_s=float(v["arm_timeout_s"]),
         start_when_subscribed=parse_subscriber_list(str(v["start_when_subscribed"])),
         wait_for_start=bool(v["wait_for_start"]),
+        lead_periods=int(v["lead_periods"]),
     )
 
 
@@ -339,7 +350,9 @@ class TrajectoryGenerator(Node):
         if arm is None:  # lockstep: the origin is sim time 0
             origin = 0
         else:
-            origin = arm.start_stamp_ns()
+            # at least one period beyond the samples published ahead (lead_periods), so the
+            # sample of the start is published as far ahead as every later one
+            origin = arm.start_stamp_ns(self.cfg.lead_periods + 1)
             self._t0_ns = origin
             if self._cmd_sub is not None:
                 self.destroy_subscription(self._cmd_sub)
@@ -464,11 +477,12 @@ class TrajectoryGenerator(Node):
             stamp = last + self.cfg.period_ns if last >= 0 else now
             fill_reference(self._msg, stamp, gen.sample(0.0))
         else:
-            # the sample for the next time of the stage's grid t0 + k * period that is at least
-            # half a period ahead: it reaches the controller before the state of that time,
-            # which then uses it as is (no propagation), as in lockstep
+            # the sample for the time of the stage's grid t0 + k * period that is at least
+            # lead_periods - 1/2 periods ahead: it reaches the controller before the state of
+            # that time, which then uses it as is (no propagation), as in lockstep, and the
+            # samples ahead give the command's horizon its feedforward
             pns = self.cfg.period_ns
-            k = (now - t0 + pns // 2) // pns + 1
+            k = (now - t0 + pns // 2) // pns + self.cfg.lead_periods
             stamp = t0 + k * pns
             fill_reference(self._msg, stamp, gen.sample(k * pns * 1e-9))
         self._last_stamp = stamp
