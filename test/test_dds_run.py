@@ -74,8 +74,18 @@ def _run_json(tmp_path: Path, domain_id: int, *extra: str) -> tuple[dict[str, fl
     return dict(json.loads(proc.stdout)), proc.stderr
 
 
+def _assert_same_keys(ros: dict[str, float], sim: dict[str, float]) -> None:
+    """The keys of `dualstage simulate`, plus the loop timing from the bag (added, none renamed)."""
+    from dualstage_ros.core.metrics import LOOP_TIMING_KEYS
+
+    assert set(sim) <= set(ros), set(sim) - set(ros)
+    assert set(ros) - set(sim) == set(LOOP_TIMING_KEYS), set(ros) - set(sim)
+
+
 def _assert_same_metrics(ros: dict[str, float], sim: dict[str, float]) -> None:
-    assert set(ros) == set(sim), set(ros) ^ set(sim)
+    _assert_same_keys(ros, sim)
+    # lockstep: the stage waits for every answer, on its grid
+    assert ros["deadline_misses"] == 0 and ros["overruns"] == 0, ros
     for key, want in sim.items():
         got = ros[key]
         if want is None or got is None or key == "samples":
@@ -242,7 +252,7 @@ def test_realtime_run_completes_with_loop_statistics(tmp_path: Path) -> None:
     ros, _ = _run_json(
         tmp_path, 55, "--mode", "realtime", "--config", str(config), "--duration", "1.0"
     )
-    assert set(ros) == set(_simulate_json())
+    _assert_same_keys(ros, _simulate_json())
     stats = json.loads((tmp_path / "run" / "stats.json").read_text())
     assert stats["mode"] == "realtime" and stats["control_rate_hz"] == 500.0
     # the stage's periods cover the whole second: ticks + overruns (periods a late tick
@@ -251,4 +261,8 @@ def test_realtime_run_completes_with_loop_statistics(tmp_path: Path) -> None:
     assert summary["ticks"] + summary.get("overruns", 0.0) >= 495
     assert 0.0 <= stats["deadline_miss_fraction"] <= 1.0
     assert stats["latency_p50_ms"] is not None and stats["latency_p50_ms"] > 0.0
-    assert ros["samples"] >= 0.9 * summary["ticks"]
+    # the metrics cover the run from the move start (duration_s counts from it): 500 periods;
+    # the stage's ticks also hold the arming before it
+    assert ros["samples"] + ros["overruns"] >= 495 and ros["t_start_s"] == 0.0
+    assert ros["ticks"] <= summary["ticks"]
+    assert 0 <= ros["deadline_misses"] <= ros["ticks"]

@@ -33,18 +33,27 @@ present.
 from __future__ import annotations
 
 from collections.abc import Iterable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import yaml  # type: ignore[import-untyped]
+from numpy.typing import NDArray
 
 from ..core.errors import InputError
 from ..core.metrics import RunData, loop_timing
 from .cdr import decode_float64_multi_array, decode_joint_state
 from .reader import BagMessage, read_bag
 
-__all__ = ["CONTRACT_TOPICS", "config_info", "load_run", "resolve_contract_topics"]
+__all__ = [
+    "CONTRACT_TOPICS",
+    "RecordedTicks",
+    "config_info",
+    "load_run",
+    "load_ticks",
+    "resolve_contract_topics",
+]
 
 CONTRACT_TOPICS = ("joint_states", "reference", "command", "controller_state", "move_start")
 #: a stamp after this [ns] is on the wall clock (epoch), not sim time (~1973)
@@ -102,8 +111,86 @@ def config_info(config_yaml: str | None) -> dict[str, float]:
     return info
 
 
+@dataclass(frozen=True)
+class RecordedTicks:
+    """The timing of a recorded run (:func:`load_ticks`), every sample (arming included).
+
+    ``k``: sample index on the grid, ``round((stamp - origin) / T)`` (negative before the move
+    start); ``arrival``: index of the newest sample published before the first answer to each
+    sample (its own index = on time; -1 = never answered); ``origin_ns``: the move start;
+    ``period_ns``: ``T``.
+    """
+
+    k: NDArray[np.int64]
+    arrival: NDArray[np.int64]
+    origin_ns: int
+    period_ns: int
+
+
+def load_ticks(path: str | Path) -> RecordedTicks:
+    """The sample grid and the answers' arrival of the bag at ``path`` (for ``core.replay``)."""
+    p = _parse(path)
+    stamps, sent, ans = p.stamps, p.state_sent, p.answer_sent
+    k = np.rint((stamps - p.origin) / p.period).astype(np.int64)
+    order = np.maximum.accumulate(sent)  # publish times of the states, made non-decreasing
+    arrival = np.searchsorted(order, ans, side="right") - 1
+    idx = np.arange(stamps.shape[0])
+    arrival = np.where(ans >= 0, np.maximum(arrival, idx), -1).astype(np.int64)
+    return RecordedTicks(k, arrival, p.origin, p.period)
+
+
 def load_run(path: str | Path) -> RunData:
     """The run recorded in the bag at ``path`` (directory or ``.mcap``) as RunData."""
+    p = _parse(path)
+    stamps, origin, states, info = p.stamps, p.origin, p.states, p.info
+    keep = np.flatnonzero(stamps >= origin)
+    if keep.size == 0:
+        raise InputError(
+            f"bag {str(path)!r}: no joint_states sample at or after the move start ({origin} ns)"
+        )
+    s = np.s_[int(keep[0]) :]
+    info["samples_before_start"] = float(keep[0])
+    info["move_start_epoch_s"] = origin * 1e-9
+    info["samples_with_command"] = float(p.have_u[s].sum())
+    kept = stamps[s]
+    timing = loop_timing(kept, p.state_sent[s], p.answer_sent[s], p.period)
+    for key, value in timing.to_dict().items():
+        info[key] = float("nan") if value is None else float(value)
+    internals = p.internals
+    return RunData(
+        t=(kept - origin).astype(np.float64) * 1e-9,
+        y1=np.array([states[int(st)][0] for st in kept]),
+        y2=np.array([states[int(st)][1] for st in kept]),
+        yr=p.yr[s],
+        vr=p.vr[s],
+        ar=p.ar[s],
+        u=p.u[s],
+        internals=internals[s] if internals is not None else None,
+        internal_labels=p.labels if internals is not None else (),
+        info=info,
+    )
+
+
+@dataclass
+class _Parsed:
+    stamps: NDArray[np.int64]
+    states: dict[int, tuple[float, float]]
+    yr: NDArray[np.float64]
+    vr: NDArray[np.float64]
+    ar: NDArray[np.float64]
+    u: NDArray[np.float64]
+    have_u: NDArray[np.bool_]
+    internals: NDArray[np.float64] | None
+    labels: tuple[str, ...]
+    state_sent: NDArray[np.int64]
+    answer_sent: NDArray[np.int64]
+    origin: int
+    period: int
+    info: dict[str, float]
+
+
+def _parse(path: str | Path) -> _Parsed:
+    """Every sample of the bag (module doc), with the publish times and the move start."""
     topics: dict[str, str] = {}
 
     def select(types: dict[str, str]) -> list[str]:
@@ -215,38 +302,17 @@ def load_run(path: str | Path) -> RunData:
         origin = int(stamps[0])
     else:
         origin = 0
-    keep = np.flatnonzero(stamps >= origin)
-    if keep.size == 0:
-        raise InputError(
-            f"bag {str(path)!r}: no joint_states sample at or after the move start ({origin} ns)"
-        )
-    s = np.s_[int(keep[0]) :]
-    info["samples_before_start"] = float(keep[0])
-    info["move_start_epoch_s"] = origin * 1e-9
-    info["samples_with_command"] = float(have_u[s].sum())
     rate = info.get("control_rate_hz")
-    kept = stamps[s]
     if rate is not None and rate > 0.0:
         period = round(1e9 / rate)
-    elif kept.size > 1:
-        period = max(1, int(np.median(np.diff(kept))))
+    elif n > 1:
+        period = max(1, int(np.median(np.diff(stamps))))
     else:
         period = 1
-    timing = loop_timing(kept, state_sent[s], answer_sent[s], period)
-    for key, value in timing.to_dict().items():
-        info[key] = float("nan") if value is None else float(value)
-    return RunData(
-        t=(kept - origin).astype(np.float64) * 1e-9,
-        y1=np.array([states[int(st)][0] for st in kept]),
-        y2=np.array([states[int(st)][1] for st in kept]),
-        yr=yr[s],
-        vr=vr[s],
-        ar=ar[s],
-        u=u[s],
-        internals=internals[s] if internals is not None else None,
-        internal_labels=labels if internals is not None else (),
-        info=info,
-    )
+    return _Parsed(
+        stamps, states, yr, vr, ar, u, have_u, internals, labels, state_sent, answer_sent,
+        origin, period, info,
+    )  # fmt: skip
 
 
 def _echoed_stamp(dims: Any) -> int | None:

@@ -457,7 +457,9 @@ class TrajectoryGenerator(Node):
             and mono - cmd > self.cfg.outage_periods * self.cfg.period_ns
         ):
             self._enter_outage()
-        if self.outage and self._meas is not None:  # follow the stage (module doc)
+        # follow the stage (module doc); before the first move the reference keeps the start
+        # position: the loop holds the stage there while it arms
+        if self.outage and self._meas is not None and self._gate.opened:
             m = self._meas
             vel = m.velocities
             ref = RefSample(
@@ -565,7 +567,15 @@ class TrajectoryGenerator(Node):
             return
 
     def _leave_outage(self) -> None:
-        """Commands resumed: re-plan from the measured end point to the last target."""
+        """Commands resumed: re-plan from the measured end point to the last target (before
+        the first move: the plan is unchanged, rest at the start position)."""
+        if not self._gate.opened:
+            self.outage = False
+            if self._outage_sub is not None:
+                self.destroy_subscription(self._outage_sub)
+                self._outage_sub = None
+            self.get_logger().info("commands resumed before the first move: still arming")
+            return
         m = self._meas
         y = m.positions[0] + m.positions[1]
         v = 0.0 if m.velocities is None else m.velocities[0] + m.velocities[1]
