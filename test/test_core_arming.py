@@ -143,3 +143,12 @@ def test_start_stamp_respects_a_minimum_lead() -> None:
     _feed(mon, 0)
     assert mon.start_stamp_ns(6) == S0 + 6 * T
     assert mon.start_stamp_ns(1) == S0 + 2 * T
+
+
+def test_start_stamp_is_ahead_of_now_when_the_states_lag() -> None:
+    mon = ArmingMonitor(ArmingConfig(T, arm_periods=0, lead_periods=2))
+    _feed(mon, 0)
+    # the newest state seen is 200 periods old: the start is 2 periods after the grid stamp
+    # at or after now, on the same grid
+    assert mon.start_stamp_ns(now_ns=S0 + 200 * T + 1) == S0 + 203 * T
+    assert mon.start_stamp_ns(now_ns=S0 - 5) == S0 + 2 * T

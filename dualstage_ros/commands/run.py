@@ -176,6 +176,8 @@ class RunPlan:
     rt_priority: int = 0  # SCHED_FIFO priority of the nodes (0 = normal scheduling)
     start_gate: dict[str, Any] = dataclasses.field(default_factory=dict)  # trajectory params
     layout: str = "separate"  # core.layouts.LAYOUTS
+    #: node-only parameters of the configuration file (e.g. the trajectory's lead_periods)
+    config_node_params: dict[str, dict[str, Any]] = dataclasses.field(default_factory=dict)
     warnings: tuple[str, ...] = ()  # said at start (e.g. a rate the layout does not hold)
 
 
@@ -235,6 +237,37 @@ def _node_params(
     return params
 
 
+#: node-only parameters the run sets itself (a configuration file's value is not passed on)
+_RUN_OWNED = frozenset(
+    {
+        "use_sim_time",
+        "mode",
+        "loop_mode",
+        "rt_priority",
+        "wait_for_recorder",
+        "duration_s",
+        "exit_when_done",
+        "autostart",
+        "wait_for_move_start",
+    }
+)
+
+
+def config_node_params(path: Path) -> dict[str, dict[str, Any]]:
+    """The node-only parameters of the configuration file at ``path`` (``NODE_ONLY_PARAMETERS``,
+    e.g. ``trajectory_generator.lead_periods`` of ``realtime_1khz.yaml``), which the
+    ``SimConfig`` does not hold, minus those the run sets itself."""
+    from ..config import NODE_ONLY_PARAMETERS, load_yaml_sections
+
+    out: dict[str, dict[str, Any]] = {}
+    for node, values in load_yaml_sections(path).items():
+        allowed = set(NODE_ONLY_PARAMETERS.get(node, ())) - _RUN_OWNED
+        picked = {k: v for k, v in values.items() if k in allowed}
+        if picked:
+            out[node] = picked
+    return out
+
+
 def run_yaml(cfg: Any, node_params: dict[str, dict[str, Any]]) -> str:
     """The run's parameter file: every core value of ``cfg`` plus ``node_params``."""
     import yaml
@@ -276,9 +309,14 @@ def build_plan(args: argparse.Namespace) -> RunPlan:
     )
 
     config = args.config
-    if config is None and args.mode == "realtime":
-        config = default_config_path(recommended_config(args.rate or 1000.0))
+    if config is None:
+        config = (
+            default_config_path(recommended_config(args.rate or 1000.0))
+            if args.mode == "realtime"
+            else default_config_path()
+        )
     cfg = apply_options(load_sim_config(config), args)
+    extra_params = config_node_params(Path(config))
     layout = getattr(args, "layout", None)
     if getattr(args, "compose", False):
         if layout not in (None, "all"):
@@ -347,6 +385,7 @@ def build_plan(args: argparse.Namespace) -> RunPlan:
         start_gate=gate,
         layout=layout,
         warnings=tuple(warnings),
+        config_node_params=extra_params,
     )
 
 
@@ -791,6 +830,9 @@ def run(args: argparse.Namespace) -> int:
         plan.rt_priority,
         plan.start_gate,
     )
+    for node, values in plan.config_node_params.items():  # the run's own values win
+        section = node_params.setdefault(node, {})
+        node_params[node] = {**values, **section}
     plan.params_file.write_text(run_yaml(plan.cfg, node_params))
     prefix = "dualstage run"
     try:

@@ -157,13 +157,19 @@ class ArmingMonitor:
         self.counts[verdict.value] = self.counts.get(verdict.value, 0) + 1
         return verdict
 
-    def start_stamp_ns(self, min_lead_periods: int = 0) -> int:
-        """The grid stamp the first move starts at: ``s_last + L * T`` [ns] with
-        ``L = max(lead_periods, min_lead_periods)``."""
-        if self.last_stamp_ns < 0:
+    def start_stamp_ns(self, min_lead_periods: int = 0, now_ns: int | None = None) -> int:
+        """The grid stamp the first move starts at: ``s + L * T`` [ns] with
+        ``L = max(lead_periods, min_lead_periods)`` and ``s`` the newest state's stamp or, when
+        ``now_ns`` (same clock) is later (the states seen lag behind), the first grid stamp at
+        or after ``now_ns``: the start is always ahead of now."""
+        last = self.last_stamp_ns
+        if last < 0:
             raise ConfigurationError("start stamp: no state seen yet (expected a joint_states)")
+        pns = self.cfg.period_ns
+        if now_ns is not None and now_ns > last:
+            last += -(-(now_ns - last) // pns) * pns
         lead = max(self.cfg.lead_periods, min_lead_periods)
-        return self.last_stamp_ns + lead * self.cfg.period_ns
+        return last + lead * pns
 
     def summary(self) -> str:
         """``"armed after 212 periods (clean 200 ...)"`` for logs."""

@@ -287,6 +287,8 @@ class TrajectoryGenerator(Node):
             arm=self._arm is not None,
         )
         self._first_state_mono: int | None = None
+        self._timer_mono: int | None = None
+        self._k_pub: int | None = None  # realtime: grid index of the newest sample published
         self._held_tick: int | None = None
         self._gate_log_mono = 0
         self._event_msg = make_move_start()
@@ -352,8 +354,11 @@ class TrajectoryGenerator(Node):
         else:
             # at least one period beyond the samples published ahead (lead_periods), so the
             # sample of the start is published as far ahead as every later one
-            origin = arm.start_stamp_ns(self.cfg.lead_periods + 1)
+            origin = arm.start_stamp_ns(self.cfg.lead_periods + 1, time.time_ns())
             self._t0_ns = origin
+            last = self._last_stamp  # the newest rest sample published (on the grid)
+            if last is not None and (origin - last) % self.cfg.period_ns == 0:
+                self._k_pub = (last - origin) // self.cfg.period_ns
             if self._cmd_sub is not None:
                 self.destroy_subscription(self._cmd_sub)
                 self._cmd_sub = None
@@ -414,17 +419,20 @@ class TrajectoryGenerator(Node):
             cfg.nominal.coarse, traj, t0=t0, average_period_s=cfg.period_ns * 1e-9
         )
 
-    def _send(self) -> None:
-        """Publish the (refilled) reference, and hand it to a controller in this process."""
+    def _send(self, msg: JointState | None = None) -> None:
+        """Publish the (refilled) reference (or ``msg``), and hand it to a controller in this
+        process."""
+        if msg is None:
+            msg = self._msg
         if not self._readers_ok:  # first message: the controller and the recorder matched
             self._readers_ok = True
             local = self._bus is not None and self._bus.carries("reference")
             need = (0 if local else 1) + int(self.cfg.wait_for_recorder)
             if not wait_for_readers(self._pub, need, 5.0):
                 self.get_logger().warning("readers of reference not matched after 5 s")
-        self._pub.publish(self._msg)
+        self._pub.publish(msg)
         if self._bus is not None:
-            self._bus.deliver("reference", self._msg)
+            self._bus.deliver("reference", msg)
 
     # -- callbacks ----------------------------------------------------------------------------
     def _on_clock(self, msg: Clock) -> None:
@@ -451,9 +459,14 @@ class TrajectoryGenerator(Node):
         mono = time.monotonic_ns()
         self._stats.tick(mono)
         cmd = self._cmd_mono
+        # this timer itself late (the process was not scheduled): the controller_state messages
+        # of that time are still queued behind it, so judge the outage at the next tick
+        prev, self._timer_mono = self._timer_mono, mono
+        self_late = prev is not None and mono - prev > 2 * self.cfg.period_ns
         if (
             cmd is not None
             and not self.outage
+            and not self_late
             and mono - cmd > self.cfg.outage_periods * self.cfg.period_ns
         ):
             self._enter_outage()
@@ -477,14 +490,27 @@ class TrajectoryGenerator(Node):
         if t0 is None:  # the gate is closed: rest at the start position
             last = self._arm.last_stamp_ns if self._arm is not None else -1
             stamp = last + self.cfg.period_ns if last >= 0 else now
-            fill_reference(self._msg, stamp, gen.sample(0.0))
+            # at rest: position only (gen.sample(0.0) carries the first period's average
+            # acceleration, a feedforward kick to a loop that must hold still)
+            fill_reference(self._msg, stamp, RefSample(gen.sample(0.0).position, 0.0, 0.0))
         else:
             # the sample for the time of the stage's grid t0 + k * period that is at least
             # lead_periods - 1/2 periods ahead: it reaches the controller before the state of
             # that time, which then uses it as is (no propagation), as in lockstep, and the
             # samples ahead give the command's horizon its feedforward
             pns = self.cfg.period_ns
-            k = (now - t0 + pns // 2) // pns + self.cfg.lead_periods
+            lead = self.cfg.lead_periods
+            k = (now - t0 + pns // 2) // pns + lead
+            # every grid sample once: a late tick of this timer publishes the ones it skipped
+            # (bounded), so the controller never propagates a sample from far ahead
+            done = self._k_pub
+            if done is not None and done + 1 < k:
+                for j in range(max(done + 1, k - 4 * lead - 4), k):
+                    msg = make_reference()
+                    fill_reference(msg, t0 + j * pns, gen.sample(j * pns * 1e-9))
+                    self._send(msg)
+                    self.published += 1
+            self._k_pub = k
             stamp = t0 + k * pns
             fill_reference(self._msg, stamp, gen.sample(k * pns * 1e-9))
         self._last_stamp = stamp
