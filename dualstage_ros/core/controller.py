@@ -428,7 +428,7 @@ class PCSMCController:
         self._v1p = self._v2p = 0.0
         self._u1p = self._u1pp = u1
         self._u2p = self._u2pp = u2
-        self._r1, self._ra = u1, 0.0
+        self._ph = (-u1, -u2) if self._obs_on else (0.0, 0.0)
         self._plan: list[float] | None = None
         n = self._q_order if self._obs_on else 0
         self._q1 = [-u1 if self._obs_on else 0.0] * n
@@ -625,7 +625,7 @@ class PCSMCController:
         self._u2pp, self._u2p = u2p, u2
         if gap:  # one-period history consistent with the propagated state (position form)
             self._y1pp, self._y2pp, self._u1pp, self._u2pp = hist
-        self._r1, self._ra, self._plan = r1, ra, None
+        self._ph, self._plan = (ph1, ph2), None
         status = ControlStatus.OK if (u1 == r1 and u2 == r2) else ControlStatus.SATURATED
         return ControlOutput(
             (u1, u2),
@@ -633,26 +633,67 @@ class PCSMCController:
             (e, e1, s1, s2, v1, v2, p1, p2, ph1, ph2, us1, us2, un1, un2, r1, r2),
         )
 
-    def plan(self, accelerations: list[float] | tuple[float, ...]) -> list[float]:
+    def plan(self, refs: list[ReferenceLike] | tuple[ReferenceLike, ...]) -> list[float]:
         """The command over a horizon: ``[u1_k, u2_k, u1_k+1, u2_k+1, ...]`` (flat pairs).
 
-        Call after :meth:`step`; ``accelerations`` are the reference's (period-average)
-        accelerations ``a_r`` [m/s^2] of the periods ``k+1, k+2, ...`` (``len = H - 1``). The
-        first pair is the step's output; each later pair holds the step's feedback and changes
-        the feedforward: ``u1_k+j = sat(u_unsat1_k + (a_r,k+j - a_r,k) / b1)``, ``u2_k+j = u2_k``
-        (the feedforward enters the coarse input only, eq 26: ``b1 u1`` carries ``y_r''``). The
-        plan is kept: a late next sample is propagated with it (``step(periods=n)``).
+        Call after :meth:`step`; ``refs`` are the reference samples of the periods ``k+1, k+2,
+        ...`` (``len = H - 1``; position, velocity and the period-average acceleration, as the
+        trajectory node publishes them ahead). The first pair is the step's output; the later
+        pairs are this controller's own law applied to its nominal prediction (a rollout): from
+        the state used at ``t_k`` the exact ZOH model with the pair and the held estimate
+        ``Psi_hat`` gives the state one period later, where eqs 26, 27, 29 give the next pair
+        (saturated). A late answer or a late tick then applies what the loop would have
+        commanded, not the held feedback (docs/controller.md, "Command horizon"). The plan is
+        kept: a late next sample is propagated with it (``step(periods=n)``).
         """
-        r1, ra = self._r1, self._ra
-        u2 = self._u2p
-        out = [self._u1p, u2]
-        ib1 = 1.0 / self._c[0].b
-        for a in accelerations:
-            x = r1 + (a - ra) * ib1
-            out.append(1.0 if x > 1.0 else (-1.0 if x < -1.0 else x))
+        c1, c2 = self._c
+        y1, y2, v1, v2 = self._y1p, self._y2p, self._v1p, self._v2p
+        u1, u2 = self._u1p, self._u2p
+        ph1, ph2 = self._ph
+        out = [u1, u2]
+        for ref in refs:
+            w1 = u1 + ph1
+            w2 = u2 + ph2
+            y1, v1 = y1 + c1.g * v1 + c1.h * c1.b * w1, c1.phi * v1 + c1.g * c1.b * w1
+            y2, v2 = y2 + c2.g * v2 + c2.h * c2.b * w2, c2.phi * v2 + c2.g * c2.b * w2
+            r1, r2 = self._law(y1, y2, v1, v2, ref.position, ref.velocity, ref.acceleration)
+            u1 = 1.0 if r1 > 1.0 else (-1.0 if r1 < -1.0 else r1)
+            u2 = 1.0 if r2 > 1.0 else (-1.0 if r2 < -1.0 else r2)
+            out.append(u1)
             out.append(u2)
         self._plan = out
         return out
+
+    def _law(
+        self, y1: float, y2: float, v1: float, v2: float, rp: float, rv: float, ra: float
+    ) -> tuple[float, float]:
+        """Unsaturated ``u_smc - Psi_hat + u_n`` (eqs 26, 27, 29) at a state, with the estimate
+        of the last step (the same arithmetic as :meth:`step`)."""
+        cfg = self.config
+        c1, c2 = self._c
+        a1, b1, a2, b2 = c1.a, c1.b, c2.a, c2.b
+        y2ref = self._y2ref
+        e1 = y1 - (rp - y2ref)
+        de1 = v1 - rv
+        e = y1 + y2 - rp
+        de = v1 + v2 - rv
+        kp1, kd1 = self._k1
+        kp2, kd2 = self._k2
+        w1 = a1 * v1 + ra - kd1 * de1 - kp1 * e1
+        us1 = w1 / b1
+        if self._coarse_only:
+            us2 = (a2 * v2 - kd2 * v2 - kp2 * (y2 - y2ref)) / b2
+        else:
+            w2 = a1 * v1 + a2 * v2 + ra - kd2 * de - kp2 * e
+            us2 = (w2 - w1) / b2
+        if self._nm_on:
+            gam = self._kp * (y2ref - y2) - self._kd * v2
+            un1 = self._n1 * gam
+            un2 = self._n2 * gam
+        else:
+            un1 = un2 = 0.0
+        ph1, ph2 = self._ph
+        return us1 - ph1 + un1, us2 - ph2 + un2
 
     def _gap(
         self,

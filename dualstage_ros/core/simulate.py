@@ -192,8 +192,8 @@ def _simulate_delayed(
         out = ctrl.step(m.y1, m.y2, m.v1, m.v2, r, applied, periods=1 if last < 0 else k - last)
         internals = out.internals
         if horizon > 1:
-            acc = [sample((k + j) * dt_ns * 1e-9).acceleration for j in range(1, horizon)]
-            pairs: list[float] | tuple[float, float] = ctrl.plan(acc)
+            ahead = [sample((k + j) * dt_ns * 1e-9) for j in range(1, horizon)]
+            pairs: list[float] | tuple[float, float] = ctrl.plan(ahead)
         else:
             pairs = out.u
         sched.push(k, pairs)

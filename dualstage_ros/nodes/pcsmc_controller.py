@@ -261,19 +261,24 @@ class PCSMCControllerNode(Node):
         ):
             self.get_logger().warning("readers of command/controller_state not matched after 5 s")
 
-    def _future_accelerations(self, stamp: int, ref: RefSample) -> list[float]:
-        """Feedforward of the periods after ``stamp``: the reference samples received for those
-        stamps (realtime: the trajectory node publishes ``lead_periods`` ahead), the last known
-        acceleration held where a sample is missing."""
+    def _future_refs(self, stamp: int, ref: RefSample) -> list[RefSample]:
+        """Reference samples of the periods after ``stamp``: those received for these stamps
+        (realtime: the trajectory node publishes ``lead_periods`` ahead), a missing one
+        propagated from the previous with its acceleration (``r + v dt + a dt^2 / 2``)."""
         pns = self.cfg.period_ns
+        dt = pns * 1e-9
         refs = self._refs
-        acc = ref.acceleration
-        out = []
+        out: list[RefSample] = []
+        prev = ref
         for j in range(1, self._horizon):
             r = refs.get(stamp + j * pns)
-            if r is not None:
-                acc = r.acceleration
-            out.append(acc)
+            if r is None:
+                a = prev.acceleration
+                r = RefSample(
+                    prev.position + (prev.velocity + 0.5 * a * dt) * dt, prev.velocity + a * dt, a
+                )
+            out.append(r)
+            prev = r
         return out
 
     def _publish_plan(self, pairs: Sequence[float], stamp: int) -> None:
@@ -329,7 +334,7 @@ class PCSMCControllerNode(Node):
         self.steps += 1
         u = out.u
         if self._horizon > 1:
-            self._publish_plan(self.ctrl.plan(self._future_accelerations(stamp, ref)), stamp)
+            self._publish_plan(self.ctrl.plan(self._future_refs(stamp, ref)), stamp)
         self._publish(u[0], u[1], stamp, out.internals)
         t_out = time.monotonic_ns()
         self._wd.feed(t_out)
