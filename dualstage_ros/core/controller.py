@@ -63,6 +63,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from enum import Enum
 from typing import Protocol
@@ -633,7 +634,7 @@ class PCSMCController:
             (e, e1, s1, s2, v1, v2, p1, p2, ph1, ph2, us1, us2, un1, un2, r1, r2),
         )
 
-    def plan(self, refs: list[ReferenceLike] | tuple[ReferenceLike, ...]) -> list[float]:
+    def plan(self, refs: Sequence[ReferenceLike]) -> list[float]:
         """The command over a horizon: ``[u1_k, u2_k, u1_k+1, u2_k+1, ...]`` (flat pairs).
 
         Call after :meth:`step`; ``refs`` are the reference samples of the periods ``k+1, k+2,
@@ -669,7 +670,6 @@ class PCSMCController:
     ) -> tuple[float, float]:
         """Unsaturated ``u_smc - Psi_hat + u_n`` (eqs 26, 27, 29) at a state, with the estimate
         of the last step (the same arithmetic as :meth:`step`)."""
-        cfg = self.config
         c1, c2 = self._c
         a1, b1, a2, b2 = c1.a, c1.b, c2.a, c2.b
         y2ref = self._y2ref
