@@ -95,9 +95,7 @@ def replay(
         last = ki
         internals[i] = out.internals
         if horizon > 1:
-            pairs: Sequence[float] = ctrl.plan(
-                [sample(ki + j).acceleration for j in range(1, horizon)]
-            )
+            pairs: Sequence[float] = ctrl.plan([sample(ki + j) for j in range(1, horizon)])
         else:
             pairs = out.u
         a = int(arr[i])
