@@ -33,6 +33,10 @@ def test_arms_after_the_stated_number_of_clean_periods() -> None:
         assert not mon.armed
     assert _feed(mon, 10) is PeriodCheck.CLEAN
     assert mon.armed and mon.armed_after == 10 and mon.clean_run == 10
+    # a fault disarms: the move starts only out of a current clean run
+    _feed(mon, 11, answer=False)
+    assert _feed(mon, 12) is PeriodCheck.UNANSWERED and not mon.armed
+    assert mon.armed_after == 10
 
 
 def test_each_fault_resets_the_clean_run() -> None:

@@ -98,7 +98,9 @@ class ArmingConfig:
 
 @dataclass
 class ArmingMonitor:
-    """Counts clean consecutive periods of the loop (module doc); latches ``armed``.
+    """Counts clean consecutive periods of the loop (module doc). ``armed`` holds while the
+    current run of clean periods is at least ``arm_periods`` (a fault disarms it again: the
+    move starts only out of a clean run); ``armed_after`` = periods judged when it first armed.
 
     Feed :meth:`state` with every ``joint_states`` (stamp, arrival time, both [ns] on the
     stage's wall clock) and :meth:`answer` with the echoed stamp of every ``command``.
@@ -107,16 +109,19 @@ class ArmingMonitor:
     cfg: ArmingConfig
     clean_run: int = 0  # current run of clean consecutive periods
     periods: int = 0  # periods judged (states after the first)
-    armed: bool = False
-    armed_after: int = -1  # periods judged when it armed
+    armed_after: int = -1  # periods judged when it first armed
     last_stamp_ns: int = -1
     counts: dict[str, int] = field(default_factory=dict)  # verdict -> periods
     _answered: set[int] = field(default_factory=set)
 
     def __post_init__(self) -> None:
         if self.cfg.arm_periods == 0:
-            self.armed = True
             self.armed_after = 0
+
+    @property
+    def armed(self) -> bool:
+        """The current run of clean periods is at least ``arm_periods``."""
+        return self.clean_run >= self.cfg.arm_periods
 
     def answer(self, stamp_ns: int) -> None:
         """A command answering the state stamped ``stamp_ns`` was seen."""
@@ -146,8 +151,7 @@ class ArmingMonitor:
         self.periods += 1
         if verdict.clean:
             self.clean_run += 1
-            if not self.armed and self.clean_run >= cfg.arm_periods:
-                self.armed = True
+            if self.armed_after < 0 and self.clean_run >= cfg.arm_periods:
                 self.armed_after = self.periods
         else:
             self.clean_run = 0
@@ -174,7 +178,7 @@ class ArmingMonitor:
     def summary(self) -> str:
         """``"armed after 212 periods (clean 200 ...)"`` for logs."""
         parts = ", ".join(f"{k} {v}" for k, v in sorted(self.counts.items()))
-        state = f"armed after {self.armed_after} periods" if self.armed else "not armed"
+        state = f"armed after {self.periods} periods" if self.armed else "not armed"
         return f"{state} (clean run {self.clean_run}/{self.cfg.arm_periods}; {parts})"
 
 

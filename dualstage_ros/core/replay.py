@@ -16,7 +16,8 @@ time). :func:`replay` runs the offline loop of ``cfg`` with exactly that timing:
 - the answers that reached the stage before tick ``i + 1`` (``arrival <= i``) are pushed into
   the stage's :class:`~dualstage_ros.core.timing.InputSchedule`; then the periods
   ``k_i .. k_{i+1} - 1`` are integrated, each with the input the horizon rule gives it;
-- an answer that never arrived is never applied; before the first one the input is zero.
+- an answer that never arrived is never applied; before the first one the input is zero;
+- a sample interval over :data:`MAX_GAP_PERIODS` restarts the controller there, as the node.
 
 With the timing of a run where every answer was on time and no tick was late this is the
 lockstep loop (``core.simulate``), to rounding. So the replay separates what the timing costs
@@ -40,7 +41,10 @@ from .simulate import SimConfig, _run_info
 from .timing import InputSchedule
 from .trajectory import ReferenceGenerator, RefSample
 
-__all__ = ["replay"]
+__all__ = ["MAX_GAP_PERIODS", "replay"]
+
+#: a sample interval longer than this restarts the controller (the controller node's rule)
+MAX_GAP_PERIODS = 50
 
 
 def replay(
@@ -89,9 +93,11 @@ def replay(
         meas = plant.measure()
         r = sample(ki)
         applied = plant.applied if last >= 0 else None
-        out = ctrl.step(
-            meas.y1, meas.y2, meas.v1, meas.v2, r, applied, periods=1 if last < 0 else ki - last
-        )
+        periods = 1 if last < 0 else ki - last
+        if periods > MAX_GAP_PERIODS:  # as the controller node: restart there (bumpless)
+            ctrl.reset(meas.y1, meas.y2)
+            applied, periods = None, 1
+        out = ctrl.step(meas.y1, meas.y2, meas.v1, meas.v2, r, applied, periods=periods)
         last = ki
         internals[i] = out.internals
         if horizon > 1:
