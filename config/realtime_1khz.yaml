@@ -8,9 +8,11 @@
 #   stability_delay_periods = 0.1: the check covers an input delay of 0 .. 0.1 periods (100 us of
 #     computation/transport latency, composed p50 0.13 ms) with b +-30 %: spectral radius 0.91;
 #     the largest stable lambda_end = p_end there is 595 rad/s (margin 1.19 in gain).
-#   horizon_periods = 5 and trajectory lead_periods = 5: each command carries the next 5 periods of
-#     input (feedback held + the reference's feedforward), so a late answer or a late tick of up to
-#     4 ms applies the planned input, not the held one across the bang-bang switch.
+#   horizon_periods = 5: each command carries the next 5 periods of input (the controller's law on
+#     its nominal rollout), so a late answer or a late tick of up to 4 ms applies the planned input,
+#     not the held one across the bang-bang switch. Trajectory lead_periods = 20: the reference is
+#     published 20 ms ahead, so a trajectory process descheduled for up to ~19 ms (seen on a busy
+#     2-core machine) is still off the critical path of the layout.
 #   stage_simulator delay.*: none (the answer to sample k drives period k, as on this layout).
 # Lockstep / simulate: max |e| 5.8 um on the 5 mm move, fine stage within 4.4 um of neutral.
 
@@ -27,7 +29,7 @@
 
 trajectory_generator:
   ros__parameters:
-    lead_periods: 5  # realtime: publish each sample this many control periods ahead of its time (>= horizon_periods: the command's planned pairs carry the reference's feedforward); node-only (trajectory_generator); an integer in [1, 32]
+    lead_periods: 20  # realtime: publish each sample this many control periods ahead of its time (>= horizon_periods: the command's planned pairs carry the reference's feedforward); node-only (trajectory_generator); an integer in [1, 32]
     alpha: 0.9  # derating of the input bound for the reference: |u| <= alpha (1 = time-optimal); a finite value in (0, 1]
     start_position_m: 0.0  # reference position at rest before the first move; a finite value [m]
     targets_m: [0.005]  # targets reached one after the other (each rest-to-rest); a list of finite values [m]

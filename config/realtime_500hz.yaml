@@ -7,9 +7,10 @@
 #   stability_delay_periods = 0.1: the check covers an input delay of 0 .. 0.1 periods (200 us)
 #     with b +-30 %; the largest stable lambda_end = p_end there is 252 rad/s (margin 1.26 in
 #     gain; 250 rad/s, the lockstep value of docs/controller.md, has no margin with a delay).
-#   horizon_periods = 3 and trajectory lead_periods = 3: each command carries the next 3 periods of
-#     input (feedback held + the reference's feedforward), so an answer that misses its period
-#     (DDS latency p99 1.3 ms here) or a late tick of up to 4 ms applies the planned input.
+#   horizon_periods = 3: each command carries the next 3 periods of input, so an answer that misses
+#     its period (DDS latency p99 1.3 ms here) or a late tick of up to 4 ms applies the planned
+#     input. Trajectory lead_periods = 10: the reference is published 20 ms ahead (a descheduled
+#     trajectory process stays off the critical path).
 #   stage_simulator delay.*: none (an answer within its period drives that period).
 # Lockstep / simulate: max |e| 27 um on the 5 mm move, fine stage within 14 um of neutral.
 
@@ -26,7 +27,7 @@
 
 trajectory_generator:
   ros__parameters:
-    lead_periods: 3  # realtime: publish each sample this many control periods ahead of its time (>= horizon_periods: the command's planned pairs carry the reference's feedforward); node-only (trajectory_generator); an integer in [1, 32]
+    lead_periods: 10  # realtime: publish each sample this many control periods ahead of its time (>= horizon_periods: the command's planned pairs carry the reference's feedforward); node-only (trajectory_generator); an integer in [1, 32]
     alpha: 0.9  # derating of the input bound for the reference: |u| <= alpha (1 = time-optimal); a finite value in (0, 1]
     start_position_m: 0.0  # reference position at rest before the first move; a finite value [m]
     targets_m: [0.005]  # targets reached one after the other (each rest-to-rest); a list of finite values [m]

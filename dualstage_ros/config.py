@@ -477,7 +477,7 @@ REALTIME_CONFIGS: dict[str, tuple[dict[str, Any], dict[str, Any], str]] = {
                 "horizon_periods": 5,
             },
         },
-        {"lead_periods": 5},
+        {"lead_periods": 20},
         """\
 dualstage_ros: configuration of the timer loop (dualstage run --mode realtime) at 1 kHz, for the
 recommended layout at this rate: controller and stage in one process (--compose), the command
@@ -489,9 +489,11 @@ deterministic prediction). Differences from config/dualstage.yaml (docs/controll
   stability_delay_periods = 0.1: the check covers an input delay of 0 .. 0.1 periods (100 us of
     computation/transport latency, composed p50 0.13 ms) with b +-30 %: spectral radius 0.91;
     the largest stable lambda_end = p_end there is 595 rad/s (margin 1.19 in gain).
-  horizon_periods = 5 and trajectory lead_periods = 5: each command carries the next 5 periods of
-    input (feedback held + the reference's feedforward), so a late answer or a late tick of up to
-    4 ms applies the planned input, not the held one across the bang-bang switch.
+  horizon_periods = 5: each command carries the next 5 periods of input (the controller's law on
+    its nominal rollout), so a late answer or a late tick of up to 4 ms applies the planned input,
+    not the held one across the bang-bang switch. Trajectory lead_periods = 20: the reference is
+    published 20 ms ahead, so a trajectory process descheduled for up to ~19 ms (seen on a busy
+    2-core machine) is still off the critical path of the layout.
   stage_simulator delay.*: none (the answer to sample k drives period k, as on this layout).
 Lockstep / simulate: max |e| 5.8 um on the 5 mm move, fine stage within 4.4 um of neutral.""",
     ),
@@ -506,7 +508,7 @@ Lockstep / simulate: max |e| 5.8 um on the 5 mm move, fine stage within 4.4 um o
                 "horizon_periods": 3,
             },
         },
-        {"lead_periods": 3},
+        {"lead_periods": 10},
         """\
 dualstage_ros: configuration of the timer loop (dualstage run --mode realtime) at 500 Hz, for
 three separate processes (trajectory, controller, stage over DDS). The same file runs lockstep
@@ -517,9 +519,10 @@ and dualstage simulate (its deterministic prediction). Differences from config/d
   stability_delay_periods = 0.1: the check covers an input delay of 0 .. 0.1 periods (200 us)
     with b +-30 %; the largest stable lambda_end = p_end there is 252 rad/s (margin 1.26 in
     gain; 250 rad/s, the lockstep value of docs/controller.md, has no margin with a delay).
-  horizon_periods = 3 and trajectory lead_periods = 3: each command carries the next 3 periods of
-    input (feedback held + the reference's feedforward), so an answer that misses its period
-    (DDS latency p99 1.3 ms here) or a late tick of up to 4 ms applies the planned input.
+  horizon_periods = 3: each command carries the next 3 periods of input, so an answer that misses
+    its period (DDS latency p99 1.3 ms here) or a late tick of up to 4 ms applies the planned
+    input. Trajectory lead_periods = 10: the reference is published 20 ms ahead (a descheduled
+    trajectory process stays off the critical path).
   stage_simulator delay.*: none (an answer within its period drives that period).
 Lockstep / simulate: max |e| 27 um on the 5 mm move, fine stage within 14 um of neutral.""",
     ),

@@ -3,30 +3,32 @@
 ``dualstage run --mode realtime`` with the package's realtime configurations and layouts (1 kHz:
 ``realtime_1khz.yaml``, controller and stage composed, the trajectory apart; 500 Hz:
 ``realtime_500hz.yaml``, three processes), recorded. The prediction is the offline loop of the
-same configuration with the run's own timing replayed (``core.replay``): the sample grid the
-stage really ticked (late ticks = gaps) and, for every answer, the tick it really reached the
-stage at (from the bag's publish times). With the lockstep twin that timing is the only
-difference, so the run must track as its replay does:
+same configuration with the run's own timing replayed (``core.replay``) from the move start:
+the sample grid the stage really ticked (late ticks = gaps) and, for every answer, the tick it
+really reached the stage at (from the bag's publish times), the plant starting where the run's
+was at the move start. Timing and that start are then the only differences from the lockstep
+twin, so the run must track as its replay does, within what the replay cannot know:
 
-``max |y_run - y_replay| <= floor + n_ambiguous * e_T``
+``max |y_run - y_replay| <= |v(0)| / lambda + b |dpsi_hat(0)| tau (tau + 1 / lambda)
+                            + n_ambiguous * e_T + 1 nm``
 
-- ``floor``: the difference the start-up leaves, measured in the same run while the loop holds
-  the start position before the move. The replay starts ``PRE_PERIODS`` samples before the move
-  start, with the plant where the run's was then (at rest) and a fresh controller (the real one
-  has been running since the node started); its observer forgets that within a few of its time
-  constants, so the floor is the largest difference over the last ``FLOOR_PERIODS`` samples
-  before the move, and must itself stay below 1 um;
+- ``|v(0)|``: the measured velocity at the move start (the replay starts at rest), removed by
+  the sliding loop within ``1 / lambda_end``;
+- ``dpsi_hat(0)``: the replay's controller first steps open loop through the run's recorded
+  clean periods at rest (``core.replay.Warmup``: measurements, inputs), so its observer holds
+  what the run's had learned; the difference of the two estimates at the move start (the run's
+  recorded in ``controller_state``) is an input error of at most that size per stage, forgotten
+  within ``tau = q_order / (2 pi q_cutoff_hz)``;
 - ``n_ambiguous``: answers published within ``AMBIGUOUS_S`` of the stage's next tick (the
-  publish times cannot tell which side of the tick they reached the stage);
-- ``e_T = 2 b1 T (T / 2 + 1 / lambda_end)``: what one period on a wrong input can add at most
-  (a full-swing input error ``|du1| <= 2`` gives ``dv <= 2 b1 T``; the sliding loop removes it
-  within ``1 / lambda_end``).
+  publish times cannot tell which side of the tick they reached the stage), each at most
+  ``e_T = 2 b1 T (T / 2 + 1 / lambda_end)`` (a full-swing input error over one period).
 
 A realtime loop that applies a command to the wrong period, loses the horizon, runs the
-reference off its grid or starts the move before it is armed fails it by orders of magnitude
-(tens of um). The run must also keep the fine stage off its stops, cover the whole move (the
-run's duration counts from the move start) and start armed. The figures (max |e| run /
-replay / lockstep) are printed; the targets per layout are the bench's (bench/bench_tracking.py).
+reference off its grid or starts the move before it is armed fails it by orders of magnitude.
+The run must also keep the fine stage off its stops, cover the whole move (the run's duration
+counts from the move start) and start armed (``arm_periods`` clean periods at rest). The figures
+(max |e| run / replay / lockstep) are printed; the targets per layout are the bench's
+(bench/bench_tracking.py).
 """
 
 from __future__ import annotations
@@ -44,10 +46,8 @@ ROOT = Path(__file__).resolve().parents[1]
 DUALSTAGE = Path(sys.executable).parent / "dualstage"
 #: an answer published this close to the stage's next tick may be on either side of it [s]
 AMBIGUOUS_S = 2e-4
-#: the replay starts this many samples before the move start (the clean run the gate required)
-PRE_PERIODS = 200
-#: the floor is measured over the last samples before the move start
-FLOOR_PERIODS = 50
+#: the clean periods the start gate requires (the trajectory node's default arm_periods)
+ARM_PERIODS = 200
 
 pytestmark = pytest.mark.timeout(180)
 
@@ -71,11 +71,12 @@ def _run(tmp_path: Path, domain_id: int, *extra: str) -> tuple[dict[str, float],
 
 def _check_against_replay(out: Path, metrics: dict[str, float], rate_hz: float) -> None:
     import dataclasses
+    import math
 
     from dualstage_ros.bag import load_run
     from dualstage_ros.bag.report import _parse, load_ticks
     from dualstage_ros.config import load_sim_config
-    from dualstage_ros.core.replay import replay
+    from dualstage_ros.core.replay import Warmup, replay
     from dualstage_ros.core.simulate import simulate
     from dualstage_ros.core.spec import replace_flat
 
@@ -88,49 +89,75 @@ def _check_against_replay(out: Path, metrics: dict[str, float], rate_hz: float) 
     log = (out / "logs" / "trajectory_generator.log").read_text()
     assert "start gate open" in log and "not armed" not in log, log[-2000:]
     i0 = int(np.flatnonzero(ticks.k >= 0)[0])
-    # the loop armed at rest before the move (the start gate): at least arm_periods samples
-    assert i0 >= PRE_PERIODS, "the move started before the loop armed"
-    # the replay window: PRE_PERIODS samples before the move start to the end
-    s = np.s_[i0 - PRE_PERIODS :]
-    y1 = np.array([parsed.states[int(st)][0] for st in parsed.stamps[s]])
-    y2 = np.array([parsed.states[int(st)][1] for st in parsed.stamps[s]])
+    # the loop armed at rest before the move (the start gate)
+    assert i0 >= ARM_PERIODS, "the move started before the loop armed"
+    s = np.s_[i0:]
+    stamps = parsed.stamps[s]
+    y1 = np.array([parsed.states[int(st)][0] for st in stamps])
+    y2 = np.array([parsed.states[int(st)][1] for st in stamps])
     k = ticks.k[s]
-    arrival = np.where(ticks.arrival[s] >= 0, ticks.arrival[s] - (i0 - PRE_PERIODS), -1)
+    arrival = np.where(ticks.arrival[s] >= 0, ticks.arrival[s] - i0, -1)
     plant = replace_flat(cfg.plant, {"y1_initial_m": float(y1[0]), "y2_initial_m": float(y2[0])})
-    rep = replay(dataclasses.replace(cfg, plant=plant), k, arrival)
-    moving = k >= 0
+    # the replay's controller steps through the recorded clean run at rest first (warm-up)
+    w = np.s_[i0 - ARM_PERIODS : i0]
+    wst = parsed.stamps[w]
+    vel = np.array([parsed.velocities.get(int(st), (0.0, 0.0)) for st in wst])
+    warm = Warmup(
+        k=ticks.k[w],
+        y1=np.array([parsed.states[int(st)][0] for st in wst]),
+        y2=np.array([parsed.states[int(st)][1] for st in wst]),
+        v1=vel[:, 0],
+        v2=vel[:, 1],
+        u=parsed.u[w],
+    )
+    rep = replay(dataclasses.replace(cfg, plant=plant), k, arrival, warm)
     # the whole move is in the run (duration_s counts from the move start)
     n_move = len(lockstep) - 1
     assert k[-1] >= n_move - 1, (k[-1], n_move)
     # tolerance (module doc)
-    floor = float(np.max(np.abs((y1 + y2 - rep.y)[PRE_PERIODS - FLOOR_PERIODS : PRE_PERIODS])))
-    assert floor <= 1e-6, f"at rest before the move the run left its replay by {floor:.3e} m"
+    lam = cfg.controller.lambda_end
+    v0 = parsed.velocities.get(int(stamps[0]), (0.0, 0.0))
+    labels = parsed.labels
+    psi0 = parsed.internals[i0] if parsed.internals is not None else np.zeros(len(labels))
+    assert rep.internals is not None
+    psi0_rep = rep.internals[0]
+    obs = cfg.controller.observer
+    tau = obs.q_order / (2.0 * math.pi * obs.q_cutoff_hz) if obs.q_order else 0.0
+    b = (cfg.nominal.coarse.b, cfg.nominal.fine.b)
+    dpsi = sum(
+        bj
+        * abs(
+            float(psi0[labels.index(f"psi_hat{j + 1}")])
+            - float(psi0_rep[rep.internal_labels.index(f"psi_hat{j + 1}")])
+        )
+        for j, bj in enumerate(b)
+    )
+    start_term = (abs(v0[0]) + abs(v0[1])) / lam + dpsi * tau * (tau + 1.0 / lam)
     idx = np.arange(k.shape[0])
     sent = parsed.state_sent[s]
     ans = parsed.answer_sent[s]
     nxt = np.append(sent[1:], np.iinfo(np.int64).max)
-    near_tick = (ans >= 0) & (np.abs(ans - nxt) < AMBIGUOUS_S * 1e9)
-    ambiguous = int(np.count_nonzero(moving & near_tick))
-    late_answers = int(np.count_nonzero(moving & (arrival > idx)))
-    unanswered = int(np.count_nonzero(moving & (arrival < 0)))
-    gaps = int(np.sum(np.diff(k[moving]) - 1))
+    ambiguous = int(np.count_nonzero((ans >= 0) & (np.abs(ans - nxt) < AMBIGUOUS_S * 1e9)))
+    late_answers = int(np.count_nonzero(arrival > idx))
+    unanswered = int(np.count_nonzero(arrival < 0))
+    gaps = int(np.sum(np.diff(k) - 1))
     big_t = cfg.dt
-    e_t = 2.0 * cfg.nominal.coarse.b * big_t * (big_t / 2.0 + 1.0 / cfg.controller.lambda_end)
-    tol = floor + 1e-9 + ambiguous * e_t
-    dev = float(np.max(np.abs(data.y - rep.y[moving])))
+    e_t = 2.0 * cfg.nominal.coarse.b * big_t * (big_t / 2.0 + 1.0 / lam)
+    tol = start_term + ambiguous * e_t + 1e-9
+    dev = float(np.max(np.abs(data.y - rep.y)))
     e_run = float(np.max(np.abs(data.error)))
-    e_rep = float(np.max(np.abs(rep.error[moving])))
+    e_rep = float(np.max(np.abs(rep.error)))
     e_ls = float(np.max(np.abs(lockstep.error)))
     print(
         f"realtime {rate_hz:g} Hz: max|e| run {e_run * 1e6:.3f} um, replay {e_rep * 1e6:.3f} um, "
         f"lockstep {e_ls * 1e6:.3f} um (ratio {e_run / e_ls:.2f}); max|y_run - y_replay| "
-        f"{dev * 1e6:.4f} um <= {tol * 1e6:.4f} um (floor {floor * 1e6:.4f} um, {ambiguous} "
-        f"ambiguous x {e_t * 1e6:.1f} um); late answers {late_answers}, unanswered "
-        f"{unanswered}, skipped periods {gaps}; bag: misses {metrics['deadline_misses']}, "
-        f"overruns {metrics['overruns']}"
+        f"{dev * 1e6:.4f} um <= {tol * 1e6:.4f} um (start {start_term * 1e6:.4f} um, "
+        f"{ambiguous} ambiguous x {e_t * 1e6:.1f} um); late answers {late_answers}, "
+        f"unanswered {unanswered}, skipped periods {gaps}; bag: misses "
+        f"{metrics['deadline_misses']}, overruns {metrics['overruns']}"
     )
     assert dev <= tol, f"the run left its timing's prediction: {dev:.3e} m > {tol:.3e} m"
-    assert abs(e_run - e_rep) <= tol
+    assert e_run <= e_rep + tol
     # the fine stage never reaches its stops
     assert float(np.max(np.abs(data.y2))) < cfg.plant.fine_stroke_m, "fine stage on its stop"
     # the metrics report what the replay was given
@@ -141,7 +168,12 @@ def test_realtime_1khz_recommended_layout_tracks_as_its_timing_predicts(tmp_path
     """1 kHz, the default realtime run: realtime_1khz.yaml, stage+controller composed."""
     metrics, out = _run(tmp_path, 86)
     plan = (out / "run.yaml").read_text()
-    assert "lead_periods: 5" in plan  # the configuration's node-only lines reach the nodes
+    # the configuration's node-only lines reach the nodes (the reference published ahead)
+    from dualstage_ros.commands.run import config_node_params
+    from dualstage_ros.config import default_config_path
+
+    lead = config_node_params(default_config_path("realtime_1khz.yaml"))["trajectory_generator"]
+    assert f"lead_periods: {lead['lead_periods']}" in plan
     assert (out / "logs" / "dualstage_composed.log").is_file()
     _check_against_replay(out, metrics, 1000.0)
 

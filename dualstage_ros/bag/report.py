@@ -175,6 +175,7 @@ def load_run(path: str | Path) -> RunData:
 class _Parsed:
     stamps: NDArray[np.int64]
     states: dict[int, tuple[float, float]]
+    velocities: dict[int, tuple[float, float]]
     yr: NDArray[np.float64]
     vr: NDArray[np.float64]
     ar: NDArray[np.float64]
@@ -206,6 +207,7 @@ def _parse(path: str | Path) -> _Parsed:
     by_name = {v: k for k, v in topics.items()}
     msgs: list[BagMessage] = contents.messages
     states: dict[int, tuple[float, float]] = {}  # stamp -> (y1, y2), first message wins
+    velocities: dict[int, tuple[float, float]] = {}  # stamp -> (v1, v2) when measured
     refs: dict[int, tuple[float, float, float]] = {}
     # (publish time, bag order, kind, data or state stamp, echoed stamp) of every
     # joint_states / command / controller_state message
@@ -223,6 +225,8 @@ def _parse(path: str | Path) -> _Parsed:
             if js.position.shape[0] < 2:
                 continue
             states.setdefault(js.stamp_ns, (float(js.position[0]), float(js.position[1])))
+            if js.velocity.shape[0] >= 2:
+                velocities.setdefault(js.stamp_ns, (float(js.velocity[0]), float(js.velocity[1])))
             events.append((m.publish_time_ns, order, kind, js.stamp_ns, None))
         elif kind == "reference":
             rs = decode_joint_state(m.data)
@@ -310,8 +314,8 @@ def _parse(path: str | Path) -> _Parsed:
     else:
         period = 1
     return _Parsed(
-        stamps, states, yr, vr, ar, u, have_u, internals, labels, state_sent, answer_sent,
-        origin, period, info,
+        stamps, states, velocities, yr, vr, ar, u, have_u, internals, labels, state_sent,
+        answer_sent, origin, period, info,
     )  # fmt: skip
 
 

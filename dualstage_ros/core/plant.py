@@ -412,6 +412,14 @@ class DualStagePlant:
         self._limit_hits = 0
         self._last_hit = False
 
+    def set_time_origin(self, k: int) -> None:
+        """Put ``t = 0`` at step ``k`` (``t = (step - k) dt`` from now on; the state is kept):
+        the time axis of the time-dependent perturbations (steps, sines), e.g. the move start
+        of a realtime run whose stage ticked at rest before it."""
+        if isinstance(k, bool) or not isinstance(k, int):
+            raise InputError(f"k = {k!r}: expected an integer step index")
+        self._t0 = -k * self._dt
+
     @property
     def config(self) -> PlantConfig:
         """The configuration the plant was built with."""

@@ -29,6 +29,7 @@ its tick, where the bag's publish times cannot tell the order).
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
@@ -41,21 +42,44 @@ from .simulate import SimConfig, _run_info
 from .timing import InputSchedule
 from .trajectory import ReferenceGenerator, RefSample
 
-__all__ = ["MAX_GAP_PERIODS", "replay"]
+__all__ = ["MAX_GAP_PERIODS", "Warmup", "replay"]
 
 #: a sample interval longer than this restarts the controller (the controller node's rule)
 MAX_GAP_PERIODS = 50
 
 
+@dataclass(frozen=True)
+class Warmup:
+    """Recorded samples fed to the controller before the replay starts (open loop: the
+    controller's observer and velocity history then hold what the run's had learned).
+
+    ``k``: their grid indices (increasing, before the replay's first); ``y1, y2, v1, v2``: the
+    measurements [m, m/s]; ``u``: ``(n, 2)`` the input applied over the period after each (the
+    command answering it).
+    """
+
+    k: NDArray[np.int64]
+    y1: NDArray[np.float64]
+    y2: NDArray[np.float64]
+    v1: NDArray[np.float64]
+    v2: NDArray[np.float64]
+    u: NDArray[np.float64]
+
+
 def replay(
-    cfg: SimConfig, k: Sequence[int] | NDArray[np.int64], arrival: Sequence[int] | NDArray[np.int64]
+    cfg: SimConfig,
+    k: Sequence[int] | NDArray[np.int64],
+    arrival: Sequence[int] | NDArray[np.int64],
+    warmup: Warmup | None = None,
 ) -> RunData:
     """The loop of ``cfg`` with the recorded timing (module doc); samples at ``k`` only.
 
     ``k``: increasing sample indices on the grid (``t = k T``, negative before the move
     start); ``arrival[i]``: index ``j >= i`` of the newest sample published before the answer to
-    sample ``i`` (``-1``: never answered). Returns the samples ``t_i = k_i T`` with the input
-    applied over the period that starts at each.
+    sample ``i`` (``-1``: never answered); ``warmup``: recorded samples the controller steps
+    through first (:class:`Warmup`; the plant starts at ``cfg.plant``'s initial positions, at
+    rest). Returns the samples ``t_i = k_i T`` with the input applied over the period that
+    starts at each.
     """
     ks = np.asarray(k, dtype=np.int64)
     arr = np.asarray(arrival, dtype=np.int64)
@@ -88,11 +112,28 @@ def replay(
     internals = np.zeros((n, len(labels)))
     m_period = int(ks[0])  # the period the plant is at
     last = -1
+    prev_u: tuple[float, float] | None = None
+    if warmup is not None:
+        wk = np.asarray(warmup.k, dtype=np.int64)
+        if wk.shape[0] and (np.any(np.diff(wk) <= 0) or int(wk[-1]) >= int(ks[0])):
+            raise InputError("replay: warm-up indices must increase and precede k")
+        for j in range(wk.shape[0]):
+            kj = int(wk[j])
+            gap = 1 if last < 0 else kj - last
+            if gap > MAX_GAP_PERIODS:
+                ctrl.reset(float(warmup.y1[j]), float(warmup.y2[j]))
+                prev_u, gap = None, 1
+            ctrl.step(
+                float(warmup.y1[j]), float(warmup.y2[j]), float(warmup.v1[j]),
+                float(warmup.v2[j]), sample(kj), prev_u, periods=gap,
+            )  # fmt: skip
+            prev_u = (float(warmup.u[j, 0]), float(warmup.u[j, 1]))
+            last = kj
     for i in range(n):
         ki = int(ks[i])
         meas = plant.measure()
         r = sample(ki)
-        applied = plant.applied if last >= 0 else None
+        applied = plant.applied if i > 0 else prev_u
         periods = 1 if last < 0 else ki - last
         if periods > MAX_GAP_PERIODS:  # as the controller node: restart there (bumpless)
             ctrl.reset(meas.y1, meas.y2)

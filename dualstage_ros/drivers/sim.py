@@ -66,6 +66,12 @@ class SimulatedStage(StageDriver):
         vel = None if m.v1 is None or m.v2 is None else (m.v1, m.v2)
         return StageSample(self._k * self._period_ns, (m.y1, m.y2), vel, plant.applied)
 
+    def set_time_origin(self, stamp_ns: int) -> None:
+        """The simulated time ``t = 0`` of the perturbations at the sample stamped ``stamp_ns``
+        (``read().stamp_ns`` axis): the realtime host calls it with the move start, so the
+        plant's steps and sines happen at the times of the lockstep run of the same move."""
+        self._require().set_time_origin(stamp_ns // self._period_ns)
+
     def write(self, u1: float, u2: float) -> None:
         """Hold ``(u1, u2)`` from the current period on."""
         self._u = (u1, u2)

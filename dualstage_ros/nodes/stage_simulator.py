@@ -673,6 +673,11 @@ class StageSimulator(LifecycleNode):
         if self.move_start_ns is None:
             self.move_start_ns = stamp
             self.get_logger().info(f"move start at {stamp} ns (trajectory generator)")
+            drv = self.driver
+            shift = getattr(drv, "set_time_origin", None)
+            if self.cfg.wait_for_move_start and not self.lockstep and callable(shift):
+                # the simulated perturbations run on the move's time axis, as in lockstep
+                shift(stamp - self._epoch0)
 
     # -- end --------------------------------------------------------------------------------
     def summary(self) -> dict[str, float]:
