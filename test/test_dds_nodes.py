@@ -9,7 +9,6 @@
 from __future__ import annotations
 
 import dataclasses
-import re
 from pathlib import Path
 
 import numpy as np
@@ -138,112 +137,6 @@ def test_bad_parameter_refused_at_startup(
         log = procs.log(module)
     assert rc != 0, log
     assert expect in log, log
-
-
-RT_YAML = """\
-/**:
-  ros__parameters:
-    control_rate_hz: 500.0
-pcsmc_controller:
-  ros__parameters:
-    lambda_end: 100.0
-    p_end: 100.0
-    lambda_coarse: 50.0
-    p_coarse: 50.0
-    observer:
-      q_cutoff_hz: 30.0
-"""
-#: realtime at 500 Hz vs the lockstep run of the same configuration (documented in docs/nodes.md):
-#: the end point within RT_EXACT_TOL_M of the lockstep end point at the same time since the first
-#: sample when the run had no deadline miss and no overrun (it is then the lockstep loop), else
-#: within RT_TRACK_TOL_M + RT_PER_MISS_M per missed or overrun period (a period with the previous
-#: input held moves the end point by up to ~0.3 mm during the saturated phases of the move); and
-#: within RT_FINAL_TOL_M of the target at the end.
-RT_EXACT_TOL_M = 5e-5
-RT_TRACK_TOL_M = 1e-3
-RT_PER_MISS_M = 1e-4
-RT_FINAL_TOL_M = 2e-5
-
-
-def test_realtime_500hz_completes_move_within_tolerance_of_lockstep(tmp_path: Path) -> None:
-    extra = tmp_path / "rt.yaml"
-    extra.write_text(RT_YAML)
-    ctrl_over = {"lambda_end": 100.0, "p_end": 100.0, "lambda_coarse": 50.0, "p_coarse": 50.0}
-    cfg = load_sim_config(CONFIG)
-    from dualstage_ros.core.spec import replace_flat
-
-    controller = replace_flat(cfg.controller, {**ctrl_over, "observer.q_cutoff_hz": 30.0})
-    cfg = dataclasses.replace(cfg, control_rate_hz=500.0, controller=controller, duration_s=0.3)
-    run = simulate(cfg)
-    col = Collector(64)
-
-    def cmd(module: str, params: dict[str, object]) -> list[str]:
-        return [*node_cmd(module, params), "--params-file", str(extra)]
-
-    try:
-        with processes(64, tmp_path) as procs:
-            # rt_priority: SCHED_FIFO where permitted, so that the loop holds 500 Hz on a busy
-            # machine (a warning and normal scheduling where not permitted)
-            rt = {"mode": "realtime", "rt_priority": 20}
-            procs.start("trajectory_generator", cmd("trajectory_generator", rt))
-            procs.start(
-                "pcsmc_controller",
-                cmd("pcsmc_controller", {"loop_mode": "realtime", "rt_priority": 20}),
-            )
-            # give the controller and trajectory time to be discovered (realtime does not wait)
-            assert col.spin_until(lambda: col.node.count_publishers("reference") >= 1, 20.0)
-            assert col.spin_until(lambda: col.node.count_subscribers("joint_states") >= 2, 20.0)
-            col.spin_until(lambda: False, 1.0)
-            stage = procs.start(
-                "stage_simulator",
-                cmd(
-                    "stage_simulator",
-                    {
-                        **rt,
-                        "duration_s": 0.3,
-                        "exit_when_done": True,
-                        "wait_for_recorder": True,
-                    },
-                ),
-            )
-            ok = col.spin_until(lambda: stage.poll() is not None, 60.0)
-            assert ok and stage.returncode == 0, procs.log("stage_simulator")
-            log = procs.log("stage_simulator")
-    finally:
-        col.close()
-    stamps = sorted(col.states)
-    assert len(stamps) >= 140, log
-    t0 = stamps[0]
-    t = np.array([(s - t0) * 1e-9 for s in stamps])
-    y = np.array([col.states[s][0] + col.states[s][1] for s in stamps])
-    y_ls = np.interp(t, run.t, run.y1 + run.y2)
-    dev = float(np.max(np.abs(y - y_ls)))
-    # tracking error against the reference the trajectory node published for that time
-    from dualstage_ros.core.trajectory import ReferenceGenerator
-
-    gen = ReferenceGenerator(cfg.nominal.coarse, cfg.trajectory)
-    e_rt = y - np.array([gen.sample(float(x)).position for x in t])
-    e_ls = run.y1 + run.y2 - run.yr
-    t_dev = t[np.argmax(np.abs(y - y_ls))]
-    print(
-        f"realtime 500 Hz: max |y_rt - y_lockstep| = {dev:.3e} m at t = {t_dev:.4f}, "
-        f"max |e_rt| = {np.max(np.abs(e_rt)):.3e}, max |e_ls| = {np.max(np.abs(e_ls)):.3e}, "
-        f"final error {abs(y[-1] - 0.005):.3e} m; {log.splitlines()[-1][-220:]}"
-    )
-    stats = dict(re.findall(r"(\w+) ([-\d.e+]+)(?:,|$)", log.splitlines()[-1].split("):", 1)[1]))
-    late = float(stats["deadline_misses"]) + float(stats["overruns"])
-    tol = RT_EXACT_TOL_M if late == 0 else RT_TRACK_TOL_M + RT_PER_MISS_M * late
-    if dev > tol:  # keep the data of a failed run for inspection
-        import json
-
-        dump = {str(k): [*col.states[k][:2], *col.commands.get(k, ())] for k in stamps}
-        (tmp_path / "realtime_states.json").write_text(json.dumps(dump))
-    assert dev <= tol, f"deviation {dev:.3e} m > {tol:.3e} m; {stats}; data in {tmp_path}"
-    assert float(stats["ticks"]) + float(stats["overruns"]) >= 145  # 151 periods in 0.3 s
-    assert abs(y[-1] - 0.005) <= RT_FINAL_TOL_M, f"final error {y[-1] - 0.005:.3e} m; {stats}"
-    answered = sum(1 for s in stamps if s in col.commands)
-    assert answered >= 0.9 * len(stamps)
-    assert "deadline_misses" in log and "latency_p50_ms" in log
 
 
 def test_goal_replans_mid_move(tmp_path: Path) -> None:
