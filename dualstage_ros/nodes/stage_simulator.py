@@ -27,9 +27,7 @@ tick integrates the last period with the newest valid command (ZOH over the peri
 lockstep), then publishes the new state stamped with the wall clock (``time.time_ns()``). A tick
 at which no command answered the previous state is a deadline miss (the newest command is kept);
 state -> command latency is measured per command (the command echoes the state stamp). More
-than ``watchdog_periods`` ticks without a valid command hold zero input (counted in the stage's
-ticks, not wall time: a late tick of the stage itself integrates the periods it missed with the
-newest command's horizon, it is not a controller that stopped answering). Hardware drivers
+than ``watchdog_periods`` periods without a valid command hold zero input. Hardware drivers
 (``simulated = False``) get each valid command written at once and are read at each tick.
 
 ``wait_for_move_start`` (the launcher sets it): the trajectory generator's ``move_start`` event
@@ -583,9 +581,7 @@ class StageSimulator(LifecycleNode):
         # the period of the answered sample on the stage's grid (no stamp: the newest sample)
         k_cmd = self._rt_k if stamp is None else (stamp - self._epoch0 + pns // 2) // pns
         if check is _OK:
-            # the watchdog runs on the stage's ticks (module doc): a late tick of the stage itself
-            # is not a controller that stopped answering
-            self._watchdog.feed(self.ticks * pns)
+            self._watchdog.feed(now)
         self._sched.push(k_cmd, plan)
         self._u = (plan[0], plan[1])
         drv = self.driver
@@ -626,8 +622,8 @@ class StageSimulator(LifecycleNode):
         if self._pub_stamp >= 0 and self._answered != self._pub_stamp:
             self.misses += 1
             self.stats.miss()
+        expired = self._watchdog.expired(now) and self._pub_stamp >= 0
         pns = self.cfg.period_ns
-        expired = self._watchdog.expired(self.ticks * pns) and self._pub_stamp >= 0
         if drv.simulated:
             hold = expired or self.estop.active
             # simulated time follows the wall clock: a late tick integrates every period that
@@ -779,10 +775,7 @@ class StageSimulator(LifecycleNode):
             loop=self.stats.snapshot(now),
             expected_rate_hz=self.cfg.control_rate_hz,
             watchdog_trips=wd.trips,
-            watchdog_expired=self.active
-            and not self.lockstep
-            and wd.armed
-            and wd.expired(self.ticks * self.cfg.period_ns),
+            watchdog_expired=self.active and not self.lockstep and wd.armed and wd.expired(now),
             saturation_fraction=self.saturated / self.sampled if self.sampled else 0.0,
             stroke_use=self.stroke_use if self._stroke is not None else None,
             estop=self.estop.reason,
