@@ -39,6 +39,7 @@ __all__ = [
     "NODE_ONLY_PARAMETERS",
     "OFFLINE_KEY",
     "SHARED_PARAMETERS",
+    "config_node_only",
     "default_config_path",
     "dump_yaml",
     "load_sim_config",
@@ -284,6 +285,23 @@ def _build(source: str, node: str, cls: type, values: Mapping[str, Any], prefix:
         return from_flat(cls, values, prefix)
     except ConfigurationError as exc:
         raise ConfigurationError(f"{source}: {node}: {exc}") from None
+
+
+def config_node_only(path: str | Path | None = None) -> dict[str, dict[str, Any]]:
+    """The node-only parameters (:data:`NODE_ONLY_PARAMETERS`) a YAML sets under each node key
+    (not ``/**``), e.g. the trajectory node's ``lead_periods`` of ``config/realtime_*.yaml``:
+    ``dualstage run`` passes them on to the nodes (its own settings win)."""
+    p = Path(path) if path is not None else default_config_path()
+    out: dict[str, dict[str, Any]] = {}
+    for node, values in load_yaml_sections(p).items():
+        if node == "/**" or node not in NODE_ONLY_PARAMETERS:
+            continue
+        own = {
+            k: v for k, v in values.items() if k in _node_only(node) and not k.startswith("delay.")
+        }
+        if own:
+            out[node] = own
+    return out
 
 
 def load_sim_config(path: str | Path | None = None) -> Any:

@@ -692,6 +692,10 @@ def run(args: argparse.Namespace) -> int:
         plan.config_file,
         plan.rt_priority,
     )
+    from ..config import config_node_only
+
+    for node, values in config_node_only(args.config).items():  # the file's own node settings
+        node_params[node] = {**values, **node_params.get(node, {})}
     plan.params_file.write_text(run_yaml(plan.cfg, node_params))
     prefix = "dualstage run"
     try:

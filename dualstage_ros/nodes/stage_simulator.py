@@ -326,6 +326,7 @@ class StageSimulator(LifecycleNode):
             self._bus.subscribe("command", self._on_command)
             self._bus_subscribed = True
         self._watchdog = Watchdog(self.cfg.safety.watchdog_periods, self.cfg.period_ns)
+        self._sample_wd = Watchdog(self.cfg.safety.watchdog_periods, self.cfg.period_ns)
         if self.cfg.duration_s > 0.0:
             self._last_k = round(self.cfg.duration_s * 1e9) // self.cfg.period_ns
         else:
@@ -564,6 +565,7 @@ class StageSimulator(LifecycleNode):
         k_cmd = self._rt_k if stamp is None else (stamp - self._epoch0 + pns // 2) // pns
         if check is _OK:
             self._watchdog.feed(now)
+            self._sample_wd.feed(self._pub_stamp if stamp is None else stamp)
         self._sched.push(k_cmd, plan)
         self._u = (plan[0], plan[1])
         drv = self.driver
@@ -607,7 +609,13 @@ class StageSimulator(LifecycleNode):
         expired = self._watchdog.expired(now) and self._pub_stamp >= 0
         pns = self.cfg.period_ns
         if drv.simulated:
-            hold = expired or self.estop.active
+            # the command is overdue when the newest valid one answers a sample more than
+            # watchdog_periods before the last one published (the stage's own sample clock: a
+            # late tick of the stage, which the controller could not answer, is not a broken
+            # loop; past the horizon the last pair holds)
+            hold = (self._pub_stamp >= 0 and self._sample_wd.expired(self._pub_stamp)) or (
+                self.estop.active
+            )
             # simulated time follows the wall clock: a late tick integrates every period that
             # has passed, each with the input the horizon rule gives it (the newest command's
             # pair planned for that period, core.timing); each skipped period is an overrun
@@ -756,6 +764,7 @@ class StageSimulator(LifecycleNode):
         self.cfg = cfg
         if self.driver is not None:
             self._watchdog = Watchdog(cfg.safety.watchdog_periods, cfg.period_ns)
+            self._sample_wd = Watchdog(cfg.safety.watchdog_periods, cfg.period_ns)
         if cfg.duration_s > 0.0:
             self._last_k = round(cfg.duration_s * 1e9) // cfg.period_ns
         else:

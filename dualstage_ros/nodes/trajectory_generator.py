@@ -212,16 +212,18 @@ class TrajectoryGenerator(Node):
             cfg.nominal.coarse, traj, t0=t0, average_period_s=cfg.period_ns * 1e-9
         )
 
-    def _send(self) -> None:
-        """Publish the (refilled) reference, and hand it to a controller in this process."""
+    def _send(self, msg: JointState | None = None) -> None:
+        """Publish the (refilled) reference (or ``msg``), and hand it to a controller in this
+        process."""
         if not self._readers_ok:  # first message: the controller and the recorder matched
             self._readers_ok = True
             need = (0 if self._bus is not None else 1) + int(self.cfg.wait_for_recorder)
             if not wait_for_readers(self._pub, need, 5.0):
                 self.get_logger().warning("readers of reference not matched after 5 s")
-        self._pub.publish(self._msg)
+        out = self._msg if msg is None else msg
+        self._pub.publish(out)
         if self._bus is not None:
-            self._bus.deliver("reference", self._msg)
+            self._bus.deliver("reference", out)
 
     # -- callbacks ----------------------------------------------------------------------------
     def _on_clock(self, msg: Clock) -> None:
@@ -275,7 +277,20 @@ class TrajectoryGenerator(Node):
             # that time, which then uses it as is (no propagation), as in lockstep, and the
             # samples ahead give the command's horizon its feedforward
             pns = self.cfg.period_ns
-            k = (now - t0 + pns // 2) // pns + self.cfg.lead_periods
+            lead = self.cfg.lead_periods
+            k = (now - t0 + pns // 2) // pns + lead
+            last = self._last_stamp
+            # every grid sample up to k not yet published (the lead's first samples at the
+            # start, the ones a late tick of this timer skipped), at most lead at a time;
+            # each in a message of its own (a composed controller reads them after this
+            # callback)
+            k0 = k if last is None or last <= t0 else (last - t0) // pns + 1
+            k0 = max(k0 if last is not None and last > t0 else 1, k - lead + 1)
+            for kk in range(k0, k):
+                msg = make_reference()
+                fill_reference(msg, t0 + kk * pns, gen.sample(kk * pns * 1e-9))
+                self._send(msg)
+                self.published += 1
             stamp = t0 + k * pns
             fill_reference(self._msg, stamp, gen.sample(k * pns * 1e-9))
         self._last_stamp = stamp
