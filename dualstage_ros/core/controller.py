@@ -563,7 +563,8 @@ class PCSMCController:
         if gap:
             if isinstance(periods, bool) or not isinstance(periods, int) or periods < 1:
                 raise InputError(f"periods = {periods!r}: expected an integer >= 1")
-            p1, p2, v1, v2, hist = self._gap(periods, y1, y2, v1, v2, measured, (u1p, u2p))
+            last = (u1p, u2p) if applied is not None else None
+            p1, p2, v1, v2, hist = self._gap(periods, y1, y2, v1, v2, measured, last)
         # perturbation estimate psi_raw over the last period and the velocity (exact ZOH forms)
         elif measured:
             assert v1 is not None and v2 is not None
@@ -703,13 +704,13 @@ class PCSMCController:
         v1: float | None,
         v2: float | None,
         measured: bool,
-        last: tuple[float, float],
+        last: tuple[float, float] | None,
     ) -> tuple[float, float, float, float, tuple[float, float, float, float]]:
         """Observer + velocity over a sample interval of ``n > 1`` periods.
 
         Inputs: pair ``min(j, H-1)`` of the last plan in period ``j`` (the stage's horizon rule;
         the last output held when there is no plan), the last period's replaced by ``last``
-        (``applied`` or the stored output). For each stage the nominal ZOH solution from the
+        (``applied``, when the stage reported it). For each stage the nominal ZOH solution from the
         previous sample ``(y_p, v_p)`` is linear in a constant ``psi``; ``psi_raw`` is the value
         that reproduces the measured velocity (or, positions only, the measured position; the
         velocity estimate then follows from it). Returns ``(psi1, psi2, v1, v2, history)``,
@@ -718,11 +719,11 @@ class PCSMCController:
         """
         plan = self._plan
         if plan is None:
-            seq = [(last[0], last[1])] * n
-        else:
-            h = len(plan) // 2
-            seq = [(plan[2 * min(j, h - 1)], plan[2 * min(j, h - 1) + 1]) for j in range(n)]
-            seq[-1] = (last[0], last[1])
+            plan = [self._u1p, self._u2p]
+        h = len(plan) // 2
+        seq = [(plan[2 * min(j, h - 1)], plan[2 * min(j, h - 1) + 1]) for j in range(n)]
+        if last is not None:
+            seq[-1] = last
         out: list[float] = []
         hist: list[float] = []
         for idx, (c, y, v_meas, yp, vp) in enumerate(
