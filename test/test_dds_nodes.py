@@ -85,6 +85,9 @@ COMPOSED_VARIANTS = {
         "stage_simulator:\n  ros__parameters:\n    y1_initial_m: 0.001\n"
         "trajectory_generator:\n  ros__parameters:\n    start_from_measured: true\n"
     ),
+    # the stage's delay model (issue 8): lockstep applies the answer to sample k from k + 1,
+    # as simulate() with the same delay.periods predicts it
+    "delay": "stage_simulator:\n  ros__parameters:\n    delay:\n      periods: 1\n",
 }
 
 
@@ -99,6 +102,10 @@ def test_composed_lockstep_equals_offline_simulation(tmp_path: Path, variant: st
         traj = dataclasses.replace(cfg.trajectory, start_position_m=0.001)
         plant = replace_flat(cfg.plant, {"y1_initial_m": 0.001})
         cfg = dataclasses.replace(cfg, trajectory=traj, plant=plant)
+    elif variant == "delay":
+        from dualstage_ros.core.timing import DelayConfig
+
+        cfg = dataclasses.replace(cfg, delay=DelayConfig(periods=1))
     cfg = dataclasses.replace(cfg, duration_s=DURATION_S)
     run = simulate(cfg)
     extra = tmp_path / "variant.yaml"

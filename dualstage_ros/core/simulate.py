@@ -172,8 +172,9 @@ def _simulate_delayed(
     periods before the next sample. The controller steps at the samples only (``periods`` = the
     real interval), is told the input applied over the last period (``joint_states.effort``, as
     the realtime node is) and plans ``horizon_periods`` pairs from the reference samples ahead
-    (the trajectory node's ``lead_periods``). Every period is recorded (state, reference, the
-    input applied); ``internals`` are those of the last controller step."""
+    (the trajectory node's ``lead_periods``). Every period is recorded: state, reference, ``u`` =
+    the command at a sample (as without the model), the input applied at a period without a
+    sample (a late tick); ``internals`` are those of the last controller step."""
     dt_ns = cfg.period_ns
     labels = tuple(ctrl.INTERNAL_LABELS)
     horizon = cfg.controller.horizon_periods
@@ -207,7 +208,8 @@ def _simulate_delayed(
             u1, u2 = sched.input_for(k)
             plant.step(u1, u2)
             p = plant.perturbation
-            rec.extend((m.y1, m.y2, r.position, r.velocity, r.acceleration, u1, u2, p[0], p[1]))
+            c1, c2 = out.u if j == 0 else (u1, u2)  # the command; between samples, applied
+            rec.extend((m.y1, m.y2, r.position, r.velocity, r.acceleration, c1, c2, p[0], p[1]))
             flat.extend(internals)
             k += 1
     arr = np.array(rec, dtype=np.float64).reshape(n, 9)
