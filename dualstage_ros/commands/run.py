@@ -93,6 +93,13 @@ def register(subparsers: Any) -> None:
     )
     p.add_argument("--rate", metavar="HZ", type=float, help="override control_rate_hz")
     p.add_argument(
+        "--delay-periods",
+        metavar="N",
+        type=int,
+        help="stage delay model: the answer to sample k drives period k + N "
+        "(override stage_simulator delay.periods; lockstep predicts a drive that latches late)",
+    )
+    p.add_argument(
         "--duration",
         metavar="S",
         type=float,
@@ -218,6 +225,8 @@ def apply_options(cfg: Any, args: argparse.Namespace) -> Any:
     changes: dict[str, Any] = {"trajectory": traj}
     if args.rate is not None:
         changes["control_rate_hz"] = float(args.rate)
+    if getattr(args, "delay_periods", None) is not None:
+        changes["delay"] = replace_flat(cfg.delay, {"periods": int(args.delay_periods)})
     if args.duration is not None:
         if not (math.isfinite(args.duration) and args.duration > 0.0):
             raise ConfigurationError(f"--duration = {args.duration}: expected a value > 0 [s]")

@@ -46,6 +46,21 @@ def register(subparsers: Any) -> None:
         "--no-perturbation", action="store_true", help="ideal plant: no friction, no disturbances"
     )
     p.add_argument("--rate", metavar="HZ", type=float, help="override control_rate_hz")
+    p.add_argument(
+        "--delay-periods",
+        metavar="N",
+        type=int,
+        help="stage delay model: the answer to sample k drives period k + N "
+        "(override stage_simulator delay.periods)",
+    )
+    p.add_argument(
+        "--late-ticks",
+        metavar=("P", "N"),
+        nargs=2,
+        type=float,
+        help="seeded late-tick model: each tick late with probability P, integrating N periods "
+        "(override delay.late_tick_probability / delay.late_tick_periods)",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object of the metrics")
     p.add_argument("--plot", metavar="DIR", help="write PNG figures of the run into DIR")
     p.add_argument(
@@ -88,8 +103,31 @@ def apply_flags(cfg: Any, args: argparse.Namespace) -> Any:
         traj = replace_flat(traj, {"targets_m": [float(x) for x in args.target]})
     rate = cfg.control_rate_hz if args.rate is None else float(args.rate)
     return dataclasses.replace(
-        cfg, controller=ctrl, plant=plant, trajectory=traj, control_rate_hz=rate
+        cfg,
+        controller=ctrl,
+        plant=plant,
+        trajectory=traj,
+        control_rate_hz=rate,
+        delay=apply_delay_flags(cfg.delay, args),
     )
+
+
+def apply_delay_flags(delay: Any, args: argparse.Namespace) -> Any:
+    """The DelayConfig with ``--delay-periods`` / ``--late-ticks P N`` applied (validated)."""
+    from ..core.errors import ConfigurationError
+    from ..core.spec import replace_flat
+
+    changes: dict[str, Any] = {}
+    if getattr(args, "delay_periods", None) is not None:
+        changes["periods"] = int(args.delay_periods)
+    late = getattr(args, "late_ticks", None)
+    if late is not None:
+        n = late[1]
+        if n != int(n):
+            raise ConfigurationError(f"--late-ticks N = {n}: expected an integer of periods")
+        changes["late_tick_probability"] = float(late[0])
+        changes["late_tick_periods"] = int(n)
+    return replace_flat(delay, changes) if changes else delay
 
 
 _ROWS: tuple[tuple[str, str, float, str], ...] = (
