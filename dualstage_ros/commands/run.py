@@ -108,6 +108,13 @@ def register(subparsers: Any) -> None:
     )
     p.add_argument("--rate", metavar="HZ", type=float, help="override control_rate_hz")
     p.add_argument(
+        "--delay-periods",
+        metavar="N",
+        type=int,
+        help="stage delay model: the answer to sample k drives period k + N "
+        "(override stage_simulator delay.periods; lockstep predicts a drive that latches late)",
+    )
+    p.add_argument(
         "--duration",
         metavar="S",
         type=float,
@@ -257,12 +264,11 @@ def config_node_params(path: Path) -> dict[str, dict[str, Any]]:
     """The node-only parameters of the configuration file at ``path`` (``NODE_ONLY_PARAMETERS``,
     e.g. ``trajectory_generator.lead_periods`` of ``realtime_1khz.yaml``), which the
     ``SimConfig`` does not hold, minus those the run sets itself."""
-    from ..config import NODE_ONLY_PARAMETERS, load_yaml_sections
+    from ..config import config_node_only
 
     out: dict[str, dict[str, Any]] = {}
-    for node, values in load_yaml_sections(path).items():
-        allowed = set(NODE_ONLY_PARAMETERS.get(node, ())) - _RUN_OWNED
-        picked = {k: v for k, v in values.items() if k in allowed}
+    for node, values in config_node_only(path).items():
+        picked = {k: v for k, v in values.items() if k not in _RUN_OWNED}
         if picked:
             out[node] = picked
     return out
@@ -291,6 +297,8 @@ def apply_options(cfg: Any, args: argparse.Namespace) -> Any:
     changes: dict[str, Any] = {"trajectory": traj}
     if args.rate is not None:
         changes["control_rate_hz"] = float(args.rate)
+    if getattr(args, "delay_periods", None) is not None:
+        changes["delay"] = replace_flat(cfg.delay, {"periods": int(args.delay_periods)})
     if args.duration is not None:
         if not (math.isfinite(args.duration) and args.duration > 0.0):
             raise ConfigurationError(f"--duration = {args.duration}: expected a value > 0 [s]")
