@@ -86,7 +86,66 @@ def test_run_yaml_holds_every_value_and_the_run_parameters(tmp_path: Path) -> No
     sections = load_yaml_sections(path)
     assert sections["pcsmc_controller"]["lambda_end"] == plan.cfg.controller.lambda_end
     assert sections["/**"]["control_rate_hz"] == plan.cfg.control_rate_hz
-    assert load_sim_config(None).controller == plan.cfg.controller
+    # realtime without --config: the shipped realtime configuration of the rate (1 kHz)
+    from dualstage_ros.config import default_config_path
+
+    assert load_sim_config(default_config_path("realtime_1khz.yaml")).controller == (
+        plan.cfg.controller
+    )
+
+
+def test_realtime_defaults_choose_the_recommended_layout_and_config(tmp_path: Path) -> None:
+    from dualstage_ros.config import default_config_path
+
+    rt = run_cmd.build_plan(_args(tmp_path, "--mode", "realtime"))
+    assert rt.layout == "stage+controller" and rt.cfg.control_rate_hz == 1000.0
+    assert list(rt.children) == ["bag_recorder", "trajectory_generator", "dualstage_composed"]
+    assert rt.children["dualstage_composed"][-5:-3] == ["--nodes", "stage+controller"]
+    assert rt.config_node_params["trajectory_generator"]["lead_periods"] >= 5
+    assert not rt.warnings
+    slow = run_cmd.build_plan(_args(tmp_path, "--mode", "realtime", "--rate", "500"))
+    assert slow.layout == "separate" and not slow.warnings
+    assert (
+        slow.cfg.controller
+        == load_sim_config(default_config_path("realtime_500hz.yaml")).controller
+    )
+    assert list(slow.children)[1:] == [
+        "trajectory_generator",
+        "pcsmc_controller",
+        "stage_simulator",
+    ]
+    # a layout that does not hold the rate: warned with the reason, far beyond it refused
+    warned = run_cmd.build_plan(_args(tmp_path, "--mode", "realtime", "--layout", "separate"))
+    assert warned.warnings and "holds 500 Hz" in warned.warnings[0]
+    with pytest.raises(ConfigurationError, match="layout separate: it holds 500 Hz"):
+        run_cmd.build_plan(
+            _args(tmp_path, "--mode", "realtime", "--layout", "separate", "--rate", "5000")
+        )
+    # lockstep keeps the package's configuration and three processes; --compose = all
+    assert run_cmd.build_plan(_args(tmp_path)).layout == "separate"
+    assert run_cmd.build_plan(_args(tmp_path, "--compose")).layout == "all"
+    with pytest.raises(ConfigurationError, match="--compose with --layout"):
+        run_cmd.build_plan(_args(tmp_path, "--compose", "--layout", "separate"))
+
+
+def test_start_gate_options_reach_the_trajectory_node(tmp_path: Path) -> None:
+    plan = run_cmd.build_plan(
+        _args(
+            tmp_path, "--start-when-subscribed", "joint_states, reference:2", "--wait-for-start",
+            "--arm-periods", "50",
+        )
+    )  # fmt: skip
+    params = run_cmd._node_params(
+        plan.mode, plan.duration_s, plan.bag_dir, start_gate=plan.start_gate
+    )
+    traj = yaml.safe_load(run_cmd.run_yaml(plan.cfg, params))["trajectory_generator"]
+    p = traj["ros__parameters"]
+    assert p["start_when_subscribed"] == "joint_states, reference:2"
+    assert p["wait_for_start"] is True and p["arm_periods"] == 50
+    stage = yaml.safe_load(run_cmd.run_yaml(plan.cfg, params))["stage_simulator"]
+    assert stage["ros__parameters"]["wait_for_move_start"] is True
+    with pytest.raises(ConfigurationError, match="start_when_subscribed entry 'a:0'"):
+        run_cmd.build_plan(_args(tmp_path, "--start-when-subscribed", "a:0"))
 
 
 def test_parse_stage_summary() -> None:
