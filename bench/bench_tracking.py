@@ -82,8 +82,8 @@ def _one(tmp: Path, rate: float, layout: str, i: int) -> dict[str, Any]:
     if proc.returncode != 0:
         return {"error": (proc.stderr or proc.stdout)[-400:]}
     m = json.loads(proc.stdout)
-    log = (out / "logs" / "trajectory_generator.log").read_text(errors="replace")
-    m["armed"] = "not armed" not in log
+    logs = "".join(f.read_text(errors="replace") for f in (out / "logs").glob("*.log"))
+    m["armed"] = "not armed" not in logs
     return m
 
 
