@@ -78,7 +78,7 @@ def _lockstep(rate: float) -> dict[str, float]:
 
 def _one(tmp: Path, rate: float, layout: str, i: int) -> dict[str, Any]:
     out = tmp / f"{layout.replace('+', '_')}_{rate:g}_{i}"
-    proc = _dualstage_run(out, "--rate", f"{rate:g}", "--layout", layout, "--json")
+    proc = _dualstage_run(out, "--rate", f"{rate:g}", "--layout", layout, "--json", "--allow-rate")
     if proc.returncode != 0:
         return {"error": (proc.stderr or proc.stdout)[-400:]}
     m = json.loads(proc.stdout)

@@ -34,8 +34,9 @@ def test_each_layout_ok_warned_refused_at_its_bounds(layout: str) -> None:
 
 
 def test_the_reason_names_a_layout_that_holds_the_rate() -> None:
-    v = check_realtime_layout(1000.0, "separate")
+    v = check_realtime_layout(600.0, "separate")
     assert v.check is LayoutCheck.WARN and "use the layout stage+controller" in v.reason
+    assert check_realtime_layout(1000.0, "separate").check is LayoutCheck.REFUSE
 
 
 def test_bad_input_is_refused() -> None:

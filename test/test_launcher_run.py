@@ -115,12 +115,16 @@ def test_realtime_defaults_choose_the_recommended_layout_and_config(tmp_path: Pa
         "stage_simulator",
     ]
     # a layout that does not hold the rate: warned with the reason, far beyond it refused
-    warned = run_cmd.build_plan(_args(tmp_path, "--mode", "realtime", "--layout", "separate"))
+    warned = run_cmd.build_plan(
+        _args(tmp_path, "--mode", "realtime", "--layout", "separate", "--rate", "600")
+    )
     assert warned.warnings and "holds 500 Hz" in warned.warnings[0]
     with pytest.raises(ConfigurationError, match="layout separate: it holds 500 Hz"):
-        run_cmd.build_plan(
-            _args(tmp_path, "--mode", "realtime", "--layout", "separate", "--rate", "5000")
-        )
+        run_cmd.build_plan(_args(tmp_path, "--mode", "realtime", "--layout", "separate"))
+    forced = run_cmd.build_plan(
+        _args(tmp_path, "--mode", "realtime", "--layout", "separate", "--allow-rate")
+    )
+    assert forced.layout == "separate" and "use the layout stage+controller" in forced.warnings[0]
     # lockstep keeps the package's configuration and three processes; --compose = all
     assert run_cmd.build_plan(_args(tmp_path)).layout == "separate"
     assert run_cmd.build_plan(_args(tmp_path, "--compose")).layout == "all"

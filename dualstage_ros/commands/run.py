@@ -158,6 +158,11 @@ def register(subparsers: Any) -> None:
         type=int,
         help="realtime: clean consecutive periods before the first move (default: the node's 200)",
     )
+    p.add_argument(
+        "--allow-rate",
+        action="store_true",
+        help="realtime: run a rate far beyond what the layout holds (warned instead of refused)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.set_defaults(func=run)
 
@@ -335,8 +340,10 @@ def build_plan(args: argparse.Namespace) -> RunPlan:
     warnings: list[str] = []
     if args.mode == "realtime":
         verdict = check_realtime_layout(cfg.control_rate_hz, layout)
+        if verdict.check is LayoutCheck.REFUSE and not getattr(args, "allow_rate", False):
+            raise ConfigurationError(verdict.reason + " (--allow-rate to run it anyway)")
         if verdict.check is LayoutCheck.REFUSE:
-            raise ConfigurationError(verdict.reason)
+            warnings.append(verdict.reason)
         if verdict.check is LayoutCheck.WARN:
             warnings.append(verdict.reason)
     rt = int(getattr(args, "rt_priority", 0) or 0)

@@ -11,7 +11,8 @@ A layout says which of the three loop nodes share a process (``nodes/composed.py
 
 :data:`HELD_RATE_HZ` is the highest realtime rate each layout held on the 2-core development
 machine (deadline misses < 0.1 % over 60 s, BENCHMARKS.md "Realtime layouts"); a faster rate
-is warned at start with the reason, and one beyond :data:`REFUSE_FACTOR` times it is refused.
+is warned at start with the reason, and one beyond :data:`REFUSE_FACTOR` times it is refused
+(``dualstage run --allow-rate`` turns the refusal into a warning, for measurements).
 :func:`recommended_layout` gives the layout ``dualstage run --mode realtime`` and the launch
 file's ``mode:=realtime`` use when none is given, :func:`recommended_config` the shipped
 configuration (gains stable with the realtime delay, ``config/realtime_*.yaml``).
@@ -41,8 +42,10 @@ LAYOUTS = ("separate", "stage+controller", "all")
 #: highest realtime rate [Hz] each layout holds (measured, BENCHMARKS.md)
 HELD_RATE_HZ: dict[str, float] = {"separate": 500.0, "stage+controller": 1000.0, "all": 1000.0}
 
-#: a rate above this multiple of the held rate is refused (the loop would run on held inputs)
-REFUSE_FACTOR = 4.0
+#: a rate above this multiple of the held rate is refused: measured, three processes at 1 kHz
+#: (2 x their 500 Hz) missed every deadline, ran 4-8 mm off the reference and put the fine stage
+#: on its stop in 2 of 3 runs (BENCHMARKS.md "Tracking of the timer loop")
+REFUSE_FACTOR = 1.5
 
 
 class LayoutCheck(Enum):
