@@ -137,8 +137,15 @@ def test_minimal_replacement_stage_process(
         )
         sup.start(
             "trajectory_generator",
+            # arm_periods 0: the minimal stage runs a fixed time from its own start and does not
+            # wait for the move start (no wait_for_move_start), so the move starts at once
             node_argv(
-                "trajectory_generator", "rt_priority:=20", rate=rate, mode=mode, workdir=tmp_path
+                "trajectory_generator",
+                "rt_priority:=20",
+                "arm_periods:=0",
+                rate=rate,
+                mode=mode,
+                workdir=tmp_path,
             ),
         )
         sup.start(

@@ -95,6 +95,7 @@ def test_first_move_waits_for_external_subscribers_and_the_start_signal(tmp_path
         fut = client.call_async(Trigger.Request())
         assert spin(10.0, fut.done)
         assert fut.result().success, fut.result().message
+        assert spin(10.0, lambda: bool(events)), "no move_start after the start signal"
         again = client.call_async(Trigger.Request())
         assert spin(10.0, again.done)
         assert not again.result().success  # the gate is open: "already started"

@@ -63,11 +63,17 @@ def test_launch_file_starts_existing_executables_with_the_package_config() -> No
     assert pkg_constant == "dualstage_ros"
     for c in calls:
         assert getattr(c["package"], "id", None) == "PACKAGE"
+        if c["executable"] == "dualstage_composed":  # several nodes: each keeps its own name
+            assert "name" not in c
+            continue
         assert c["name"] == c["executable"]  # node names = YAML keys of the config
     # the config it loads exists in the source tree and is installed to share/<pkg>/config
     text = LAUNCH.read_text()
-    assert 'get_package_share_directory(PACKAGE), "config", "dualstage.yaml"' in text
-    assert (ROOT / "config" / "dualstage.yaml").is_file()
+    # (lockstep: dualstage.yaml; mode:=realtime: realtime_1khz.yaml)
+    assert 'os.path.join(get_package_share_directory(PACKAGE), "config")' in text
+    for name in ("dualstage.yaml", "realtime_1khz.yaml"):
+        assert f'os.path.join(share, "{name}")' in text
+        assert (ROOT / "config" / name).is_file()
     assert (
         '("share/" + package_name + "/config", glob("config/*.yaml"))'
         in (ROOT / "setup.py").read_text()
