@@ -162,7 +162,9 @@ def test_minimal_replacement_stage_process(
                 "--out",
                 str(out),
                 "--subscribers",
-                "2",  # controller + the probe
+                # controller + the probe (+ realtime: the trajectory node, which starts the
+                # move on the stage's clock once it sees the states)
+                "3" if mode == "realtime" else "2",
             ],
         )
         _wait_exit(sup, "minimal_stage", probe, 90.0)

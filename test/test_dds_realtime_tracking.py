@@ -159,6 +159,11 @@ def _check_against_replay(out: Path, metrics: dict[str, float], rate_hz: float) 
         f"unanswered {unanswered}, skipped periods {gaps}; bag: misses "
         f"{metrics['deadline_misses']}, overruns {metrics['overruns']}; armed {armed}"
     )
+    # the loop ran against the planned reference (an outage of the loop would have re-planned
+    # it from the measured state: the prediction does not hold then, and the loop was broken)
+    replanned = float(np.max(np.abs(data.yr - rep.yr)))
+    log_tail = log[-1500:]
+    assert replanned <= 1e-9, f"the reference was re-planned ({replanned:.3e} m): {log_tail}"
     assert dev <= tol, f"the run left its timing's prediction: {dev:.3e} m > {tol:.3e} m"
     assert e_run <= e_rep + tol
     # the fine stage never reaches its stops
