@@ -15,6 +15,7 @@ setup(
         ("share/" + package_name, ["package.xml"]),
         ("share/" + package_name + "/config", glob("config/*.yaml")),
         ("share/" + package_name + "/launch", glob("launch/*.launch.py")),
+        ("share/" + package_name + "/foxglove", glob("foxglove/*.json")),
     ],
     install_requires=["setuptools"],
     zip_safe=True,
@@ -31,6 +32,7 @@ setup(
             "bag_recorder = dualstage_ros.nodes.bag_recorder:main",
             "bag_player = dualstage_ros.nodes.bag_player:main",
             "dualstage_composed = dualstage_ros.nodes.composed:main",
+            "live_view = dualstage_ros.nodes.live_view:main",
         ],
         "dualstage_ros.drivers": [
             "sim = dualstage_ros.drivers.sim:SimulatedStage",
