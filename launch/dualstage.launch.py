@@ -8,7 +8,8 @@ and the simulated stage (a lifecycle node, configured and activated by itself th
 Arguments: ``mode:=lockstep|realtime`` (stage timing), ``use_sim_time:=true`` (nodes on the
 stage's ``/clock``; set false in realtime with hardware), ``namespace:=<ns>`` (moves the whole
 axis: every topic of the contract is relative), ``config:=<file>`` (another YAML),
-``record:=true|false``.
+``record:=true|false``, ``live:=true`` (the ``live_view`` node: Foxglove WebSocket on
+``live_port:=8765``).
 
 The package's own launcher, ``dualstage run``, does the same from the venv without ``launch``
 installed (and drives the stage's lifecycle itself). This file is kept plain: standard
@@ -23,6 +24,7 @@ from launch.actions import DeclareLaunchArgument
 from launch.conditions import IfCondition
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
+from launch_ros.parameter_descriptions import ParameterValue
 
 PACKAGE = "dualstage_ros"
 
@@ -34,6 +36,7 @@ def generate_launch_description() -> LaunchDescription:
     use_sim_time = LaunchConfiguration("use_sim_time")
     namespace = LaunchConfiguration("namespace")
     common = [config, {"use_sim_time": use_sim_time}]
+    live_port = ParameterValue(LaunchConfiguration("live_port"), value_type=int)
     return LaunchDescription(
         [
             DeclareLaunchArgument("config", default_value=default_config),
@@ -41,6 +44,8 @@ def generate_launch_description() -> LaunchDescription:
             DeclareLaunchArgument("use_sim_time", default_value="true"),
             DeclareLaunchArgument("namespace", default_value=""),
             DeclareLaunchArgument("record", default_value="true"),
+            DeclareLaunchArgument("live", default_value="false"),
+            DeclareLaunchArgument("live_port", default_value="8765"),
             Node(
                 package=PACKAGE,
                 executable="trajectory_generator",
@@ -65,6 +70,15 @@ def generate_launch_description() -> LaunchDescription:
                 parameters=common,
                 output="screen",
                 condition=IfCondition(LaunchConfiguration("record")),
+            ),
+            Node(
+                package=PACKAGE,
+                executable="live_view",
+                name="live_view",
+                namespace=namespace,
+                parameters=[*common, {"port": live_port}],
+                output="screen",
+                condition=IfCondition(LaunchConfiguration("live")),
             ),
             Node(
                 package=PACKAGE,

@@ -61,6 +61,7 @@ NODES = ("trajectory_generator", "pcsmc_controller", "stage_simulator")
 RECORDER = "bag_recorder"
 COMPOSED = "dualstage_composed"
 STAGE = "stage_simulator"
+LIVE = "live_view"
 DRAIN_S = 0.5  # after the stage is done, before the other nodes are stopped [s]
 
 
@@ -118,6 +119,14 @@ def register(subparsers: Any) -> None:
         default=0,
         help="SCHED_FIFO priority 1-99 of the node processes where permitted (default 0: off)",
     )
+    p.add_argument(
+        "--live",
+        metavar="PORT",
+        type=int,
+        nargs="?",
+        const=8765,
+        help="serve the loop to Foxglove (live_view node, ws://127.0.0.1:PORT, default 8765)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.set_defaults(func=run)
 
@@ -141,6 +150,7 @@ class RunPlan:
     ready_file: Path  # written by the recorder once it is subscribed
     children: dict[str, list[str]]  # name -> argv, in start order
     rt_priority: int = 0  # SCHED_FIFO priority of the nodes (0 = normal scheduling)
+    live_port: int | None = None  # --live: the live_view node's port (started before activation)
 
 
 def _resolved_duration(cfg: Any) -> tuple[float, tuple[float, ...]]:
@@ -162,6 +172,8 @@ def _node_params(
     ready_file: Path | None = None,
     config_file: Path | None = None,
     rt_priority: int = 0,
+    live_port: int | None = None,
+    live_ready_file: Path | None = None,
 ) -> dict[str, Any]:
     """Node-only parameters of a run (beside the core values), by YAML key."""
     sim_time = plan_mode == "lockstep"
@@ -192,6 +204,8 @@ def _node_params(
             "ready_file": str(ready_file),
             "config_yaml_path": str(config_file),
         }
+    if live_port is not None:
+        params[LIVE] = {"port": live_port, "ready_file": str(live_ready_file or "")}
     return params
 
 
@@ -240,6 +254,9 @@ def build_plan(args: argparse.Namespace) -> RunPlan:
     params_file = out / "run.yaml"
     config_file = out / "config.yaml"
     ready_file = out / "logs" / f"{RECORDER}.ready"
+    live = getattr(args, "live", None)
+    if live is not None and not 0 <= live <= 65535:
+        raise ConfigurationError(f"--live = {live}: expected a port in [0, 65535]")
     ros_args = ["--ros-args", "--params-file", str(params_file)]
     children: dict[str, list[str]] = {}
     if bag_dir is not None:
@@ -262,6 +279,7 @@ def build_plan(args: argparse.Namespace) -> RunPlan:
         ready_file=ready_file,
         children=children,
         rt_priority=rt,
+        live_port=live,
     )
 
 
@@ -577,6 +595,8 @@ def execute(plan: RunPlan, domain_id: int | None, timeout_s: float, quiet: bool)
                         tick,
                     )
                     progress.say(f"{RECORDER} ready: {plan.bag_dir}")
+                if plan.live_port is not None:  # beside the loop, its own process (docs/live.md)
+                    _start_live(plan, sup, mon, tick, progress)
                 _wait_until(
                     f"the lifecycle services of {STAGE}", mon.service_ready, 60.0, mon, tick
                 )
@@ -629,6 +649,20 @@ def execute(plan: RunPlan, domain_id: int | None, timeout_s: float, quiet: bool)
         if mon is not None:
             mon.close()
         lease.release()
+
+
+def _start_live(
+    plan: RunPlan, sup: Supervisor, mon: _Monitor, tick: Callable[[], None], progress: _Progress
+) -> None:
+    """Start the live_view node and wait until it listens (before the stage is activated)."""
+    ready = plan.out_dir / "logs" / f"{LIVE}.ready"
+    argv = python_module_argv(
+        f"dualstage_ros.nodes.{LIVE}", "--ros-args", "--params-file", str(plan.params_file)
+    )
+    sup.start(LIVE, argv)
+    _wait_until(f"{LIVE} to listen ({ready.name})", ready.exists, 60.0, mon, tick)
+    port = ready.read_text().strip()
+    progress.say(f"{LIVE}: Foxglove -> Open connection -> ws://127.0.0.1:{port}")
 
 
 def _stage_down(mon: _Monitor, sup: Supervisor, stage_name: str) -> None:
@@ -691,7 +725,10 @@ def run(args: argparse.Namespace) -> int:
         plan.ready_file,
         plan.config_file,
         plan.rt_priority,
+        plan.live_port,
+        plan.out_dir / "logs" / f"{LIVE}.ready",
     )
+    (plan.out_dir / "logs" / f"{LIVE}.ready").unlink(missing_ok=True)
     plan.params_file.write_text(run_yaml(plan.cfg, node_params))
     prefix = "dualstage run"
     try:

@@ -27,6 +27,7 @@ import threading
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import foxglove
@@ -73,6 +74,7 @@ _SPECS = {
             lo=16,
             hi=1_000_000,
         ),
+        node_spec("ready_file", "", "written once the server listens and the readers exist"),
         node_spec(
             "control_rate_hz", 1000.0, "loop rate (counts lost joint_states samples)", lo=1.0
         ),
@@ -241,6 +243,8 @@ class LiveView(Node):
         )
         self.create_timer(0.02, self._service_jobs, clock=steady_clock())
         self._diag = diagnostics.DiagnosticsPublisher(self, self._collect)
+        if v["ready_file"]:
+            Path(str(v["ready_file"])).write_text(f"{self.port}\n")
         self.get_logger().info(
             f"Foxglove WebSocket (foxglove.sdk.v1) on ws://{v['address']}:{self.port}, "
             f"{len(self.channels) + len(self._dchan)} channels, decimation {self.decimation}, "
