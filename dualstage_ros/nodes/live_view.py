@@ -23,6 +23,7 @@ result returned: on refusal the value stays and the reason is sent to the client
 from __future__ import annotations
 
 import queue
+import signal
 import threading
 import time
 from collections.abc import Sequence
@@ -49,6 +50,7 @@ from ._common import run_nodes, steady_clock
 __all__ = ["LiveView", "main"]
 
 SET_TIMEOUT_S = 3.0  # a Foxglove set waits this long for the controller's answer
+LOAD_TIMEOUT_S = 10.0  # a get/set before the first load of the parameters waits this long
 
 _SPECS = {
     s.name: s
@@ -73,6 +75,12 @@ _SPECS = {
             "messages buffered per client (the oldest dropped when full)",
             lo=16,
             hi=1_000_000,
+        ),
+        node_spec(
+            "sdk_log_level",
+            "error",
+            "log level of the foxglove-sdk server (warning: one line per malformed client request)",
+            choices=("debug", "info", "warning", "error"),
         ),
         node_spec("ready_file", "", "written once the server listens and the readers exist"),
         node_spec(
@@ -179,6 +187,7 @@ class LiveView(Node):
         self._counter = SampleCounter(round(1e9 / float(v["control_rate_hz"])))
         self._ctx = foxglove.Context()
         self._listener = _Listener(self)
+        foxglove.set_log_level(str(v["sdk_log_level"]).upper())  # before the server starts
         try:
             self.server = foxglove.start_server(
                 name=f"dualstage_ros {self.get_fully_qualified_name()}",
@@ -227,6 +236,7 @@ class LiveView(Node):
         self._params: dict[str, tuple[str, Any]] = {}  # name -> (kind, value)
         self._params_lock = threading.Lock()
         self._loaded = False
+        self._loaded_evt = threading.Event()  # server threads wait on it (start-up race)
         self._loading = False
         base = self._ctrl_fq
         self._list = self.create_client(ListParameters, f"{base}/list_parameters")
@@ -292,6 +302,9 @@ class LiveView(Node):
     # -- parameters (server threads call parameters() / set_parameters()) ---------------------
 
     def parameters(self, names: Sequence[str]) -> list[Parameter]:
+        """The cached parameters ``names`` (all when empty); before the first load completes,
+        waits for it up to ``LOAD_TIMEOUT_S`` (a client that connects at start-up)."""
+        self._loaded_evt.wait(LOAD_TIMEOUT_S)
         with self._params_lock:
             items = dict(self._params)
         out = []
@@ -306,6 +319,7 @@ class LiveView(Node):
         names: list[str] = []
         values: list[RosValue] = []
         asked: list[str] = []
+        self._loaded_evt.wait(LOAD_TIMEOUT_S)
         for p in parameters:
             asked.append(p.name)
             try:
@@ -394,6 +408,7 @@ class LiveView(Node):
                         self._params[n] = conv
             self._loaded = True
             self._loading = False
+            self._loaded_evt.set()
             self.get_logger().info(f"{len(self._params)} parameters of {self._ctrl_fq} offered")
 
         self._get.call_async(req).add_done_callback(got)
@@ -455,7 +470,18 @@ def _msg_class(msgtype: str) -> Any:
 
 
 def main(args: Sequence[str] | None = None) -> int:
-    return run_nodes("live_view", lambda: [LiveView()], args)
+    """Console entry point ``live_view`` (``--ros-args -p port:=8765 -p decimation:=10 ...``).
+
+    SIGINT / SIGTERM end the spin loop between callbacks (a KeyboardInterrupt raised inside a
+    callback that the executor runs from C++ would abort the process)."""
+    stop = threading.Event()
+
+    def factory() -> list[Node]:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: stop.set())
+        return [LiveView()]
+
+    return run_nodes("live_view", factory, args, done=stop.is_set)
 
 
 if __name__ == "__main__":
