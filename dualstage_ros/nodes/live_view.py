@@ -22,6 +22,8 @@ result returned: on refusal the value stays and the reason is sent to the client
 
 from __future__ import annotations
 
+import contextlib
+import os
 import queue
 import signal
 import threading
@@ -50,6 +52,7 @@ from ._common import run_nodes, steady_clock
 __all__ = ["LiveView", "main"]
 
 SET_TIMEOUT_S = 3.0  # a Foxglove set waits this long for the controller's answer
+DEFAULT_NICE = 10  # niceness of the view's process: the loop's processes run first
 LOAD_TIMEOUT_S = 10.0  # a get/set before the first load of the parameters waits this long
 
 _SPECS = {
@@ -75,6 +78,13 @@ _SPECS = {
             "messages buffered per client (the oldest dropped when full)",
             lo=16,
             hi=1_000_000,
+        ),
+        node_spec(
+            "nice",
+            DEFAULT_NICE,
+            "niceness added to every thread of the view at start (0 = leave as is)",
+            lo=0,
+            hi=19,
         ),
         node_spec(
             "sdk_log_level",
@@ -253,6 +263,7 @@ class LiveView(Node):
         )
         self.create_timer(0.02, self._service_jobs, clock=steady_clock())
         self._diag = diagnostics.DiagnosticsPublisher(self, self._collect)
+        _lower_priority(int(v["nice"]))
         if v["ready_file"]:
             Path(str(v["ready_file"])).write_text(f"{self.port}\n")
         self.get_logger().info(
@@ -451,6 +462,21 @@ class LiveView(Node):
             self.server.stop()
         finally:
             super().destroy_node()
+
+
+def _lower_priority(nice: int) -> int:
+    """Add ``nice`` to the niceness of every thread of this process (DDS, executor, the server's
+    threads; threads started later inherit it), so the view yields the CPU to the loop's
+    processes. Returns the number of threads changed."""
+    if nice <= 0:
+        return 0
+    n = 0
+    for tid in os.listdir("/proc/self/task"):
+        with contextlib.suppress(OSError, ValueError):
+            t = int(tid)
+            os.setpriority(os.PRIO_PROCESS, t, min(19, os.getpriority(os.PRIO_PROCESS, t) + nice))
+            n += 1
+    return n
 
 
 def _ros_param(name: str, value: RosValue) -> Any:
