@@ -36,12 +36,12 @@ from __future__ import annotations
 
 import json
 import math
+import struct
 from collections import OrderedDict
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from .bag.cdr import decode_float64_multi_array, decode_joint_state
 from .bag.msgdefs import full_definition, normalize_type
 from .core.errors import ConfigurationError, InputError
 
@@ -219,6 +219,101 @@ class Decimator:
         return keep
 
 
+_U32 = struct.Struct("<I")
+_STAMP = struct.Struct("<iI")
+_MAX_SEQ = 1 << 16  # longest sequence accepted (a corrupt count cannot allocate much)
+
+
+def _u32(data: bytes, pos: int) -> tuple[int, int]:
+    """uint32 at ``pos`` aligned to 4 relative to the body (byte 4): (value, next pos)."""
+    pos += -(pos - 4) % 4
+    return _U32.unpack_from(data, pos)[0], pos + 4
+
+
+def _skip_string(data: bytes, pos: int) -> int:
+    n, pos = _u32(data, pos)
+    return pos + n
+
+
+def _f64_seq(data: bytes, pos: int) -> tuple[tuple[float, ...], int]:
+    n, pos = _u32(data, pos)
+    if n == 0:
+        return (), pos
+    if n > _MAX_SEQ:
+        raise InputError(f"sequence of {n} doubles: expected at most {_MAX_SEQ}")
+    pos += -(pos - 4) % 8
+    return struct.unpack_from(f"<{n}d", data, pos), pos + 8 * n
+
+
+def parse_joint_state(
+    data: bytes,
+) -> tuple[int, tuple[float, ...], tuple[float, ...], tuple[float, ...]]:
+    """``sensor_msgs/msg/JointState`` CDR -> (stamp_ns, position, velocity, effort), names
+    skipped: the live view's hot path (struct only, ~10x the speed of ``bag.cdr``).
+    Raises :class:`InputError` on a truncated or non-little-endian payload."""
+    if data[:4] != b"\x00\x01\x00\x00":
+        raise InputError("JointState: expected a little-endian CDR payload (header 00 01 00 00)")
+    try:
+        sec, nsec = _STAMP.unpack_from(data, 4)
+        pos = _skip_string(data, 12)
+        count, pos = _u32(data, pos)
+        if count > _MAX_SEQ:
+            raise InputError(f"JointState: {count} names: expected at most {_MAX_SEQ}")
+        for _ in range(count):
+            pos = _skip_string(data, pos)
+        position, pos = _f64_seq(data, pos)
+        velocity, pos = _f64_seq(data, pos)
+        effort, pos = _f64_seq(data, pos)
+    except struct.error as exc:
+        raise InputError(f"JointState: payload truncated ({exc})") from None
+    if pos > len(data):
+        raise InputError("JointState: payload truncated")
+    return sec * _NS + nsec, position, velocity, effort
+
+
+def stamp_ns(data: bytes) -> int:
+    """The header stamp of a ``JointState`` CDR payload [ns] (the first 8 bytes of the body)."""
+    try:
+        sec, nsec = _STAMP.unpack_from(data, 4)
+    except struct.error:
+        raise InputError("JointState: payload truncated") from None
+    return int(sec) * _NS + int(nsec)
+
+
+#: derived channels each contract topic produces (the node skips the work without a client)
+PRODUCES: dict[str, tuple[str, ...]] = {
+    "joint_states": ("error", "fine_stroke"),
+    "reference": (),
+    "command": (),
+    "controller_state": ("perturbation",),
+}
+
+
+def parse_multi_array(data: bytes) -> tuple[list[tuple[bytes, int, int]], tuple[float, ...]]:
+    """``std_msgs/msg/Float64MultiArray`` CDR -> ([(label bytes, size, stride)], data)."""
+    if data[:4] != b"\x00\x01\x00\x00":
+        raise InputError("Float64MultiArray: expected a little-endian CDR payload")
+    try:
+        ndim, pos = _u32(data, 4)
+        if ndim > 64:
+            raise InputError(f"Float64MultiArray: {ndim} dimensions: expected at most 64")
+        dims = []
+        for _ in range(ndim):
+            n, pos = _u32(data, pos)
+            label = data[pos : pos + max(0, n - 1)]
+            pos += n
+            size, pos = _u32(data, pos)
+            stride, pos = _u32(data, pos)
+            dims.append((bytes(label), size, stride))
+        _, pos = _u32(data, pos)  # data_offset
+        values, pos = _f64_seq(data, pos)
+    except struct.error as exc:
+        raise InputError(f"Float64MultiArray: payload truncated ({exc})") from None
+    if pos > len(data):
+        raise InputError("Float64MultiArray: payload truncated")
+    return dims, values
+
+
 def _header(stamp_ns: int) -> dict[str, Any]:
     sec, nsec = divmod(int(stamp_ns), _NS)
     return {"stamp": {"sec": sec, "nsec": nsec}, "frame_id": ""}
@@ -241,17 +336,18 @@ class DerivedChannels:
     _psi_label: str = ""
 
     def on_reference(self, data: bytes) -> list[tuple[str, dict[str, Any], int]]:
-        msg = decode_joint_state(data)
-        if len(msg.position) != 1:
-            raise InputError(f"reference.position has {len(msg.position)} values: expected 1")
-        pos = float(msg.position[0])
-        vel = float(msg.velocity[0]) if len(msg.velocity) else 0.0
-        acc = float(msg.effort[0]) if len(msg.effort) else 0.0
-        self._refs[msg.stamp_ns] = (pos, vel, acc)
-        while len(self._refs) > self.reference_window:
-            self._refs.popitem(last=False)
-        if self._newest_ref is None or msg.stamp_ns >= self._newest_ref[0]:
-            self._newest_ref = (msg.stamp_ns, pos, vel, acc)
+        stamp, position, velocity, effort = parse_joint_state(data)
+        if len(position) != 1:
+            raise InputError(f"reference.position has {len(position)} values: expected 1")
+        pos = position[0]
+        vel = velocity[0] if velocity else 0.0
+        acc = effort[0] if effort else 0.0
+        refs = self._refs
+        refs[stamp] = (pos, vel, acc)
+        if len(refs) > self.reference_window:
+            refs.popitem(last=False)
+        if self._newest_ref is None or stamp >= self._newest_ref[0]:
+            self._newest_ref = (stamp, pos, vel, acc)
         return []
 
     def reference_at(self, stamp_ns: int) -> tuple[float, bool] | None:
@@ -267,13 +363,11 @@ class DerivedChannels:
         return p + v * dt + 0.5 * a * dt * dt, False
 
     def on_joint_states(self, data: bytes) -> list[tuple[str, dict[str, Any], int]]:
-        msg = decode_joint_state(data)
-        if len(msg.position) != 2:
-            raise InputError(f"joint_states.position has {len(msg.position)} values: expected 2")
-        y1 = float(msg.position[0])
-        y2 = float(msg.position[1])
-        u1, u2 = (float(msg.effort[0]), float(msg.effort[1])) if len(msg.effort) == 2 else (0, 0)
-        stamp = msg.stamp_ns
+        stamp, position, _, effort = parse_joint_state(data)
+        if len(position) != 2:
+            raise InputError(f"joint_states.position has {len(position)} values: expected 2")
+        y1, y2 = position
+        u1, u2 = effort if len(effort) == 2 else (0.0, 0.0)
         out: list[tuple[str, dict[str, Any], int]] = [
             (
                 "fine_stroke",
@@ -301,9 +395,9 @@ class DerivedChannels:
         return out
 
     def on_command(self, data: bytes) -> list[tuple[str, dict[str, Any], int]]:
-        msg = decode_float64_multi_array(data)
-        if len(msg.dims) >= 2 and msg.dims[1][0] == "stamp":
-            self._command_stamp = msg.dims[1][1] * _NS + msg.dims[1][2]
+        dims, _ = parse_multi_array(data)
+        if len(dims) >= 2 and dims[1][0] == b"stamp":
+            self._command_stamp = dims[1][1] * _NS + dims[1][2]
         return []
 
     def on_controller_state(
@@ -311,8 +405,8 @@ class DerivedChannels:
     ) -> list[tuple[str, dict[str, Any], int]]:
         """``controller_state`` carries no stamp: the stamp of the newest command (the
         controller publishes both for the same state), else ``now_ns``."""
-        msg = decode_float64_multi_array(data)
-        label = msg.dims[0][0] if msg.dims else ""
+        dims, d = parse_multi_array(data)
+        label = dims[0][0].decode("utf-8", "replace") if dims else ""
         if label != self._psi_label:
             labels = label.split(",")
             try:
@@ -327,10 +421,10 @@ class DerivedChannels:
             self._psi_index = (idx[0], idx[1], idx[2], idx[3])
             self._psi_label = label
         assert self._psi_index is not None
-        d = msg.data
         if len(d) <= max(self._psi_index):
             raise InputError(f"controller_state has {len(d)} values: fewer than its labels")
-        h1, h2, r1, r2 = (float(d[i]) for i in self._psi_index)
+        i1, i2, i3, i4 = self._psi_index
+        h1, h2, r1, r2 = d[i1], d[i2], d[i3], d[i4]
         stamp = self._command_stamp if self._command_stamp is not None else now_ns
         body = {"header": _header(stamp), "psi_hat1": h1, "psi_hat2": h2}
         body.update({"psi_raw1": r1, "psi_raw2": r2})
@@ -346,13 +440,30 @@ class DerivedChannels:
         }.get(topic_rel)
 
 
+def _num(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    x = float(v)
+    return repr(x) if math.isfinite(x) else "null"
+
+
 def json_bytes(message: dict[str, Any]) -> bytes:
-    """Compact JSON of a derived message (non-finite numbers as null, valid JSON)."""
-    clean = {
-        k: (None if isinstance(v, float) and not math.isfinite(v) else v)
-        for k, v in message.items()
-    }
-    return json.dumps(clean, separators=(",", ":")).encode("utf-8")
+    """Compact JSON of a derived message (a ``header`` plus numbers and booleans; non-finite
+    numbers as null, so it stays valid JSON). Hand-formatted: this runs for every sample."""
+    parts = []
+    for k, v in message.items():
+        if k == "header":
+            st = v["stamp"]
+            frame = v.get("frame_id", "")
+            parts.append(
+                f'"header":{{"stamp":{{"sec":{int(st["sec"])},"nsec":{int(st["nsec"])}}},'
+                f'"frame_id":{json.dumps(frame) if frame else chr(34) * 2}}}'
+            )
+        else:
+            parts.append(f'"{k}":{_num(v)}')
+    return ("{" + ",".join(parts) + "}").encode("utf-8")
 
 
 # -- parameters ----------------------------------------------------------------------------------

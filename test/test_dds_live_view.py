@@ -251,3 +251,27 @@ def test_live_view_serves_the_loop_to_an_independent_client(tmp_path: Path) -> N
     assert {"psi_hat1", "psi_hat2"} <= set(pert)
     # message-data frames carry the log time (ns, wall clock of the view)
     assert abs(live_js[-1].log_time_ns * 1e-9 - time.time()) < 600
+
+
+def test_live_view_refuses_a_port_in_use_with_a_clear_error(tmp_path: Path) -> None:
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen(1)
+        port = busy.getsockname()[1]
+        env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN + 1), AMENT_PREFIX_PATH=sys.prefix)
+        proc = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "dualstage_ros.nodes.live_view",
+                "--ros-args",
+                "-p",
+                f"port:={port}",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=60,
+            env=env,
+        )
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert f"cannot serve on 127.0.0.1:{port}" in proc.stderr, proc.stderr

@@ -287,3 +287,45 @@ def test_layout_plots_only_channels_and_fields_the_view_serves() -> None:
     assert {"/live/error", "/live/fine_stroke", "/joint_states", "/reference"} <= plotted
     for needed in ("/joint_states.effort[0]", "/joint_states.effort[1]", "/reference.position[0]"):
         assert needed in paths
+
+
+def test_fast_parsers_agree_with_the_bag_codec() -> None:
+    from dualstage_ros.bag.cdr import decode_float64_multi_array, decode_joint_state
+
+    for names, pos, vel, eff in (
+        (["coarse", "fine"], [1e-3, -2e-6], [0.1, 0.0], [0.5, -0.25]),
+        (["endpoint"], [0.005], [], [3.5]),
+        (["a_longer_joint_name_x"], [], [], []),
+    ):
+        data = encode_joint_state(-1_999_999_999, names, pos, vel, eff, frame_id="base")
+        ref = decode_joint_state(data)
+        stamp, p, v, e = liveview.parse_joint_state(data)
+        assert stamp == ref.stamp_ns
+        assert (list(p), list(v), list(e)) == (
+            list(ref.position),
+            list(ref.velocity),
+            list(ref.effort),
+        )
+    cs = encode_float64_multi_array([1.0, 2.0, 3.0], "e,e1,s1")
+    dims, values = liveview.parse_multi_array(cs)
+    ref_cs = decode_float64_multi_array(cs)
+    assert [(d[0].decode(), d[1], d[2]) for d in dims] == list(ref_cs.dims)
+    assert list(values) == list(ref_cs.data)
+    dims, values = liveview.parse_multi_array(_command(0.25, -0.5, 3_000_000_007))
+    assert dims[1] == (b"stamp", 3, 7) and values == (0.25, -0.5)
+
+
+@pytest.mark.parametrize("cut", [3, 8, 13, 20, 40])
+def test_fast_parsers_refuse_truncated_payloads(cut: int) -> None:
+    data = encode_joint_state(5, ["coarse", "fine"], [1.0, 2.0], [0.0, 0.0], [0.1, 0.2])
+    with pytest.raises(InputError):
+        liveview.parse_joint_state(data[:cut])
+    with pytest.raises(InputError):
+        liveview.parse_multi_array(_command(0.1, 0.2, 5)[:cut])
+
+
+def test_json_bytes_round_trips_the_derived_messages() -> None:
+    d = liveview.DerivedChannels()
+    d.on_reference(_ref(10, 1e-3, 0.5, -2.0))
+    for _, msg, _ in d.on_joint_states(_js(11, 0.7e-3, 1.1e-6)):
+        assert json.loads(liveview.json_bytes(msg)) == msg

@@ -238,9 +238,8 @@ class LiveView(Node):
             self.channels[spec.topic] = ch
             msg_cls = _msg_class(topic.msgtype)
             dec = liveview.Decimator(self.decimation if spec.high_rate else 1)
-            handler = self._derived.handler(topic.name) if self._dchan else None
             self.create_subscription(
-                msg_cls, topic.name, self._forwarder(spec.topic, ch, dec, handler), qos, raw=True
+                msg_cls, topic.name, self._forwarder(spec.topic, ch, dec, topic.name), qos, raw=True
             )
         # parameters of the controller: cache + services
         self._params: dict[str, tuple[str, Any]] = {}  # name -> (kind, value)
@@ -280,14 +279,19 @@ class LiveView(Node):
             context=self._ctx,
         )
 
-    def _forwarder(self, topic: str, ch: Any, dec: liveview.Decimator, handler: Any) -> Any:
+    def _forwarder(self, topic: str, ch: Any, dec: liveview.Decimator, rel: str) -> Any:
+        """The raw subscription callback of one contract topic: forward the CDR bytes (every
+        ``decimation``-th), feed the derived channels (only the work a subscribed client needs;
+        the reference buffer always), count lost joint_states samples."""
         received = self.received
         forwarded = self.forwarded
         received[topic] = forwarded[topic] = 0
         dchan = self._dchan
         ddec = self._ddec
-        is_js = topic.endswith("/joint_states")
-        counter = self._counter
+        handler = self._derived.handler(rel) if dchan else None
+        produces = [dchan[k] for k in liveview.PRODUCES.get(rel, ())] if dchan else []
+        counter = self._counter if rel == "joint_states" else None
+        json_bytes = liveview.json_bytes
 
         def cb(data: bytes) -> None:
             now = time.time_ns()
@@ -295,18 +299,18 @@ class LiveView(Node):
             if dec.take():
                 ch.log(data, log_time=now)
                 forwarded[topic] += 1
-            if handler is None:
-                return
             try:
+                if counter is not None:
+                    counter.update(liveview.stamp_ns(data))
+                if handler is None or (produces and not any(c.has_sinks() for c in produces)):
+                    return
                 out = handler(data)
             except InputError:
                 self.refused += 1
                 return
-            for key, body, stamp in out:
-                if is_js and key == "fine_stroke":
-                    counter.update(stamp)
+            for key, body, _stamp in out:
                 if ddec[key].take():
-                    dchan[key].log(liveview.json_bytes(body), log_time=now)
+                    dchan[key].log(json_bytes(body), log_time=now)
 
         return cb
 
