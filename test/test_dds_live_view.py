@@ -9,8 +9,9 @@ One run (realtime, 1 kHz, composed, recorded) checks:
   are the contract's messages, byte-identical to the bag's message of the same stamp; the derived
   error equals (y1 + y2) - y_r of the bag's joint_states and reference of that stamp;
 - the controller's parameters: get lists them as ``/pcsmc_controller.<name>``; a valid set is
-  applied (the controller's value changes), an out-of-range one is refused with the
-  controller's reason naming the parameter and the range, the value unchanged;
+  applied (the controller's value changes, a client subscribed to it gets the update from
+  ``/parameter_events``), an out-of-range one is refused with the controller's reason naming the
+  parameter and the range, the value unchanged;
 - clients that connect, flood requests and drop the connection do not stop the view or the
   loop: the main client keeps receiving after them, and the run ends with status 0 (a child
   that dies fails the run).
@@ -151,6 +152,9 @@ def test_live_view_serves_the_loop_to_an_independent_client(tmp_path: Path) -> N
         assert params["/pcsmc_controller.lambda_end"] == pytest.approx(500.0)
         assert params["/pcsmc_controller.watchdog_periods"] == 10
         client.send(
+            "subscribeParameterUpdates", parameterNames=["/pcsmc_controller.watchdog_periods"]
+        )
+        client.send(
             "setParameters",
             parameters=[
                 {"name": "/pcsmc_controller.watchdog_periods", "value": 25},
@@ -163,6 +167,8 @@ def test_live_view_serves_the_loop_to_an_independent_client(tmp_path: Path) -> N
             "/pcsmc_controller.watchdog_periods": 25,
             "/pcsmc_controller.lambda_end": 500.0,
         }
+        update = client.wait_for(lambda m: m.get("op") == "parameterValues" and "id" not in m, 15)
+        assert update["parameters"] == [{"name": "/pcsmc_controller.watchdog_periods", "value": 25}]
         client.send(
             "setParameters",
             parameters=[{"name": "/pcsmc_controller.watchdog_periods", "value": 0}],
@@ -176,7 +182,9 @@ def test_live_view_serves_the_loop_to_an_independent_client(tmp_path: Path) -> N
         again = client.wait_for(lambda m: m.get("id") == "g", 15)
         assert again["parameters"] == [{"name": "/pcsmc_controller.watchdog_periods", "value": 25}]
 
-        client.pump(1.0)
+        until = time.monotonic() + 60  # the stage's loop starts once its peers are matched
+        while client.counts["/joint_states"] < 200 and time.monotonic() < until:
+            client.pump(0.2)
         before = client.counts["/joint_states"]
         assert before > 0, dict(client.counts)
         _flood(port)
@@ -275,3 +283,41 @@ def test_live_view_refuses_a_port_in_use_with_a_clear_error(tmp_path: Path) -> N
         )
     assert proc.returncode == 2, proc.stdout + proc.stderr
     assert f"cannot serve on 127.0.0.1:{port}" in proc.stderr, proc.stderr
+
+
+def test_lockstep_with_the_live_view_equals_the_offline_simulator(tmp_path: Path) -> None:
+    """The view is one more (best-effort) reader: a lockstep run with it gives exactly the
+    metrics of ``dualstage simulate`` (tolerances of test_dds_run: 1e-9, times 1e-6 s)."""
+    common = {"capture_output": True, "text": True, "env": _clean_env(), "cwd": tmp_path}
+    sim = subprocess.run([str(DUALSTAGE), "simulate", "--json"], timeout=120, **common)
+    assert sim.returncode == 0, sim.stderr
+    run = subprocess.run(
+        [
+            str(DUALSTAGE),
+            "run",
+            "--live",
+            "0",
+            "--json",
+            "--quiet",
+            "--out",
+            str(tmp_path / "r"),
+            "--domain-id",
+            str(DOMAIN + 2),
+            "--timeout",
+            "150",
+        ],
+        timeout=200,
+        **common,
+    )
+    assert run.returncode == 0, run.stderr[-3000:]
+    assert (tmp_path / "r" / "logs" / "live_view.ready").exists()
+    want, got = json.loads(sim.stdout), json.loads(run.stdout)
+    assert set(want) == set(got)
+    for key, w in want.items():
+        g = got[key]
+        if w is None or isinstance(w, bool):
+            assert g == w, key
+        elif key.endswith("_s"):
+            assert g == pytest.approx(w, abs=1e-6), key
+        else:
+            assert g == pytest.approx(w, abs=1e-9, rel=1e-9), key
