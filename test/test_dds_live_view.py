@@ -255,6 +255,16 @@ def test_live_view_serves_the_loop_to_an_independent_client(tmp_path: Path) -> N
             assert_allclose(e["y_ref_um"], decode_joint_state(r).position[0] * 1e6, rtol=1e-12)
             checked += 1
     assert checked > 100
+    # the view's own health on /diagnostics (served to the client like every contract topic)
+    diag = decoder("/diagnostics")
+    mine = [
+        {kv.key: kv.value for kv in st.values}
+        for rec in client.messages["/diagnostics"]
+        for st in diag(rec.payload).status
+        if st.name == "/live_view"
+    ]
+    assert mine, "no /diagnostics status of /live_view"
+    assert int(mine[-1]["received./joint_states"]) > 0 and "dropped_samples" in mine[-1]
     pert = json.loads(client.messages["/live/perturbation"][-1].payload)
     assert {"psi_hat1", "psi_hat2"} <= set(pert)
     # message-data frames carry the log time (ns, wall clock of the view)

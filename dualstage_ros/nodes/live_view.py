@@ -53,7 +53,7 @@ __all__ = ["LiveView", "main"]
 
 SET_TIMEOUT_S = 3.0  # a Foxglove set waits this long for the controller's answer
 DEFAULT_NICE = 10  # niceness of the view's process: the loop's processes run first
-LOAD_TIMEOUT_S = 10.0  # a get/set before the first load of the parameters waits this long
+LOAD_TIMEOUT_S = 10.0  # gets/sets wait for the first parameter load until this long after start
 
 _SPECS = {
     s.name: s
@@ -246,6 +246,7 @@ class LiveView(Node):
         self._params_lock = threading.Lock()
         self._loaded = False
         self._loaded_evt = threading.Event()  # server threads wait on it (start-up race)
+        self._load_deadline = time.monotonic() + LOAD_TIMEOUT_S
         self._loading = False
         base = self._ctrl_fq
         self._list = self.create_client(ListParameters, f"{base}/list_parameters")
@@ -318,8 +319,9 @@ class LiveView(Node):
 
     def parameters(self, names: Sequence[str]) -> list[Parameter]:
         """The cached parameters ``names`` (all when empty); before the first load completes,
-        waits for it up to ``LOAD_TIMEOUT_S`` (a client that connects at start-up)."""
-        self._loaded_evt.wait(LOAD_TIMEOUT_S)
+        waits for it, until ``LOAD_TIMEOUT_S`` after the node started (a client that connects at
+        start-up; without a controller, e.g. beside a bag player, nothing waits after that)."""
+        self._wait_loaded()
         with self._params_lock:
             items = dict(self._params)
         out = []
@@ -330,11 +332,14 @@ class LiveView(Node):
             out.append(_fox_param(q, kind, value))
         return out
 
+    def _wait_loaded(self) -> None:
+        self._loaded_evt.wait(max(0.0, self._load_deadline - time.monotonic()))
+
     def set_parameters(self, parameters: Sequence[Parameter]) -> list[Parameter]:
         names: list[str] = []
         values: list[RosValue] = []
         asked: list[str] = []
-        self._loaded_evt.wait(LOAD_TIMEOUT_S)
+        self._wait_loaded()
         for p in parameters:
             asked.append(p.name)
             try:
