@@ -1,8 +1,8 @@
 """ROS-free logic of the ``live_view`` node: channel table, decimation, derived channels.
 
 The node (``nodes/live_view.py``) serves the Foxglove WebSocket protocol with the
-``foxglove-sdk`` package; everything here is plain Python (stdlib + numpy + the package's own
-CDR codec and message definitions), tested without rclpy or a server.
+``foxglove-sdk`` package; everything here is plain Python (stdlib and the package's message
+definitions; struct-based CDR parsing of the hot path), tested without rclpy or a server.
 
 Channels (what a Foxglove client sees):
 
@@ -48,6 +48,7 @@ from .core.errors import ConfigurationError, InputError
 __all__ = [
     "CONTRACT_TOPICS",
     "DERIVED_CHANNELS",
+    "PRODUCES",
     "ChannelSpec",
     "Decimator",
     "DerivedChannels",
@@ -55,8 +56,12 @@ __all__ = [
     "coerce_parameter",
     "contract_channels",
     "derived_channels",
+    "json_bytes",
+    "parse_joint_state",
+    "parse_multi_array",
     "qualified_parameter",
     "split_parameter",
+    "stamp_ns",
 ]
 
 _NS = 1_000_000_000
@@ -335,7 +340,7 @@ class DerivedChannels:
     _psi_index: tuple[int, int, int, int] | None = None
     _psi_label: str = ""
 
-    def on_reference(self, data: bytes) -> list[tuple[str, dict[str, Any], int]]:
+    def on_reference(self, data: bytes) -> list[Derived]:
         stamp, position, velocity, effort = parse_joint_state(data)
         if len(position) != 1:
             raise InputError(f"reference.position has {len(position)} values: expected 1")
@@ -362,13 +367,13 @@ class DerivedChannels:
         dt = (stamp_ns - t) * 1e-9
         return p + v * dt + 0.5 * a * dt * dt, False
 
-    def on_joint_states(self, data: bytes) -> list[tuple[str, dict[str, Any], int]]:
+    def on_joint_states(self, data: bytes) -> list[Derived]:
         stamp, position, _, effort = parse_joint_state(data)
         if len(position) != 2:
             raise InputError(f"joint_states.position has {len(position)} values: expected 2")
         y1, y2 = position
         u1, u2 = effort if len(effort) == 2 else (0.0, 0.0)
-        out: list[tuple[str, dict[str, Any], int]] = [
+        out: list[Derived] = [
             (
                 "fine_stroke",
                 {"header": _header(stamp), "y2_um": y2 * UM, "y1_um": y1 * UM, "u1": u1, "u2": u2},
@@ -394,15 +399,13 @@ class DerivedChannels:
             )
         return out
 
-    def on_command(self, data: bytes) -> list[tuple[str, dict[str, Any], int]]:
+    def on_command(self, data: bytes) -> list[Derived]:
         dims, _ = parse_multi_array(data)
         if len(dims) >= 2 and dims[1][0] == b"stamp":
             self._command_stamp = dims[1][1] * _NS + dims[1][2]
         return []
 
-    def on_controller_state(
-        self, data: bytes, now_ns: int = 0
-    ) -> list[tuple[str, dict[str, Any], int]]:
+    def on_controller_state(self, data: bytes, now_ns: int = 0) -> list[Derived]:
         """``controller_state`` carries no stamp: the stamp of the newest command (the
         controller publishes both for the same state), else ``now_ns``."""
         dims, d = parse_multi_array(data)
