@@ -265,6 +265,7 @@ def test_live_view_serves_the_loop_to_an_independent_client(tmp_path: Path) -> N
     ]
     assert mine, "no /diagnostics status of /live_view"
     assert int(mine[-1]["received./joint_states"]) > 0 and "dropped_samples" in mine[-1]
+    print("view: received", mine[-1]["received./joint_states"], "dropped", mine[-1]["dropped_samples"])
     pert = json.loads(client.messages["/live/perturbation"][-1].payload)
     assert {"psi_hat1", "psi_hat2"} <= set(pert)
     # message-data frames carry the log time (ns, wall clock of the view)

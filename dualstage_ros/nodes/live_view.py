@@ -69,7 +69,13 @@ _SPECS = {
             "QoS reliability of the view's readers (best_effort: the loop's writers never wait)",
             choices=("best_effort", "reliable"),
         ),
-        node_spec("depth", 200, "QoS keep-last depth of the view's readers", lo=1, hi=100000),
+        node_spec(
+            "depth",
+            2000,
+            "QoS keep-last depth of the view's readers (how long the view may lag, 2 s at 1 kHz)",
+            lo=1,
+            hi=100000,
+        ),
         node_spec("controller_node", "pcsmc_controller", "node whose parameters are offered"),
         node_spec("derived", True, "serve the derived channels (live/error, ...)"),
         node_spec(
