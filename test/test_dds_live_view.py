@@ -237,7 +237,8 @@ def test_live_view_serves_the_loop_to_an_independent_client(tmp_path: Path) -> N
     ref = decoder("/reference")(client.messages["/reference"][0].payload)
     assert list(ref.name) == ["endpoint"] and len(ref.position) == 1
     cmd = decoder("/command")(client.messages["/command"][0].payload)
-    assert len(cmd.data) == 2 and cmd.layout.dim[1].label == "stamp"
+    # [u1, u2] (x the horizon of a horizon command, dim[2]); dim[1] echoes the stamp
+    assert len(cmd.data) >= 2 and len(cmd.data) % 2 == 0 and cmd.layout.dim[1].label == "stamp"
     cs = decoder("/controller_state")(client.messages["/controller_state"][0].payload)
     assert "psi_hat1" in cs.layout.dim[0].label.split(",")
 
@@ -265,7 +266,8 @@ def test_live_view_serves_the_loop_to_an_independent_client(tmp_path: Path) -> N
     ]
     assert mine, "no /diagnostics status of /live_view"
     assert int(mine[-1]["received./joint_states"]) > 0 and "dropped_samples" in mine[-1]
-    print("view: received", mine[-1]["received./joint_states"], "dropped", mine[-1]["dropped_samples"])
+    got_js, lost_js = mine[-1]["received./joint_states"], mine[-1]["dropped_samples"]
+    print(f"view: received {got_js}, dropped {lost_js}")
     pert = json.loads(client.messages["/live/perturbation"][-1].payload)
     assert {"psi_hat1", "psi_hat2"} <= set(pert)
     # message-data frames carry the log time (ns, wall clock of the view)

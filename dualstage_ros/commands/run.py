@@ -94,6 +94,13 @@ def register(subparsers: Any) -> None:
     )
     p.add_argument("--rate", metavar="HZ", type=float, help="override control_rate_hz")
     p.add_argument(
+        "--delay-periods",
+        metavar="N",
+        type=int,
+        help="stage delay model: the answer to sample k drives period k + N "
+        "(override stage_simulator delay.periods; lockstep predicts a drive that latches late)",
+    )
+    p.add_argument(
         "--duration",
         metavar="S",
         type=float,
@@ -232,6 +239,8 @@ def apply_options(cfg: Any, args: argparse.Namespace) -> Any:
     changes: dict[str, Any] = {"trajectory": traj}
     if args.rate is not None:
         changes["control_rate_hz"] = float(args.rate)
+    if getattr(args, "delay_periods", None) is not None:
+        changes["delay"] = replace_flat(cfg.delay, {"periods": int(args.delay_periods)})
     if args.duration is not None:
         if not (math.isfinite(args.duration) and args.duration > 0.0):
             raise ConfigurationError(f"--duration = {args.duration}: expected a value > 0 [s]")
@@ -729,6 +738,10 @@ def run(args: argparse.Namespace) -> int:
         plan.out_dir / "logs" / f"{LIVE}.ready",
     )
     (plan.out_dir / "logs" / f"{LIVE}.ready").unlink(missing_ok=True)
+    from ..config import config_node_only
+
+    for node, values in config_node_only(args.config).items():  # the file's own node settings
+        node_params[node] = {**values, **node_params.get(node, {})}
     plan.params_file.write_text(run_yaml(plan.cfg, node_params))
     prefix = "dualstage run"
     try:

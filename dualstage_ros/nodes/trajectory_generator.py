@@ -79,6 +79,7 @@ class TrajectoryNodeConfig:
     rt_priority: int
     outage_periods: int = 50
     wait_for_recorder: bool = False
+    lead_periods: int = 1
 
 
 def _specs() -> dict[str, Any]:
@@ -97,6 +98,15 @@ def _specs() -> dict[str, Any]:
         "reference then follows the measured state; it re-plans from there when commands resume)",
         lo=1,
         hi=100000,
+    )
+    specs["lead_periods"] = node_spec(
+        "lead_periods",
+        1,
+        "realtime: publish each sample this many control periods ahead of its time (at least "
+        "the controller's horizon_periods, so a command's planned pairs carry the reference's "
+        "feedforward; 1 = the next sample of the grid)",
+        lo=1,
+        hi=32,
     )
     specs["wait_for_recorder"] = recorder_spec()
     return specs
@@ -118,6 +128,7 @@ def _build(v: Mapping[str, Any]) -> TrajectoryNodeConfig:
         int(v["rt_priority"]),
         outage_periods=int(v["outage_periods"]),
         wait_for_recorder=bool(v["wait_for_recorder"]),
+        lead_periods=int(v["lead_periods"]),
     )
 
 
@@ -201,16 +212,18 @@ class TrajectoryGenerator(Node):
             cfg.nominal.coarse, traj, t0=t0, average_period_s=cfg.period_ns * 1e-9
         )
 
-    def _send(self) -> None:
-        """Publish the (refilled) reference, and hand it to a controller in this process."""
+    def _send(self, msg: JointState | None = None) -> None:
+        """Publish the (refilled) reference (or ``msg``), and hand it to a controller in this
+        process."""
         if not self._readers_ok:  # first message: the controller and the recorder matched
             self._readers_ok = True
             need = (0 if self._bus is not None else 1) + int(self.cfg.wait_for_recorder)
             if not wait_for_readers(self._pub, need, 5.0):
                 self.get_logger().warning("readers of reference not matched after 5 s")
-        self._pub.publish(self._msg)
+        out = self._msg if msg is None else msg
+        self._pub.publish(out)
         if self._bus is not None:
-            self._bus.deliver("reference", self._msg)
+            self._bus.deliver("reference", out)
 
     # -- callbacks ----------------------------------------------------------------------------
     def _on_clock(self, msg: Clock) -> None:
@@ -259,11 +272,25 @@ class TrajectoryGenerator(Node):
             stamp = now
             fill_reference(self._msg, stamp, gen.sample(0.0))
         else:
-            # the sample for the next time of the stage's grid t0 + k * period that is at least
-            # half a period ahead: it reaches the controller before the state of that time,
-            # which then uses it as is (no propagation), as in lockstep
+            # the sample for the time of the stage's grid t0 + k * period that is at least
+            # lead_periods - 1/2 periods ahead: it reaches the controller before the state of
+            # that time, which then uses it as is (no propagation), as in lockstep, and the
+            # samples ahead give the command's horizon its feedforward
             pns = self.cfg.period_ns
-            k = (now - t0 + pns // 2) // pns + 1
+            lead = self.cfg.lead_periods
+            k = (now - t0 + pns // 2) // pns + lead
+            last = self._last_stamp
+            # every grid sample up to k not yet published (the lead's first samples at the
+            # start, the ones a late tick of this timer skipped), at most lead at a time;
+            # each in a message of its own (a composed controller reads them after this
+            # callback)
+            k0 = k if last is None or last <= t0 else (last - t0) // pns + 1
+            k0 = max(k0 if last is not None and last > t0 else 1, k - lead + 1)
+            for kk in range(k0, k):
+                msg = make_reference()
+                fill_reference(msg, t0 + kk * pns, gen.sample(kk * pns * 1e-9))
+                self._send(msg)
+                self.published += 1
             stamp = t0 + k * pns
             fill_reference(self._msg, stamp, gen.sample(k * pns * 1e-9))
         self._last_stamp = stamp
