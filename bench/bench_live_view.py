@@ -7,7 +7,8 @@ Each round runs, back to back under the same machine load (so the spread between
 how much is the machine, not the view):
 
 1. ``off``:   ``dualstage run --mode realtime --rate R`` (recorded, as a user runs it);
-   (the package configuration with gains stable at R: ``bench_loop.bench_config``);
+   (``--config``, default the package's realtime configuration of the rate,
+   ``config/realtime_1khz.yaml`` at 1 kHz, else ``bench_loop.bench_config``);
 2. ``live``:  the same with ``--live 0`` and one WebSocket client (test/foxglove_client.py, in this
    process) subscribed to every channel for the whole run;
 3. ``flood``: as ``live``, plus a second client that, in a loop, connects, sends 300 requests
@@ -130,6 +131,17 @@ class _Flooder(threading.Thread):
                 time.sleep(0.1)
 
 
+def _config(args: argparse.Namespace, work: Path) -> Path:
+    """``--config``, else the package's realtime configuration of the rate when it has one
+    (config/realtime_1khz.yaml, realtime_500hz.yaml), else ``bench_loop.bench_config``."""
+    if args.config:
+        return Path(args.config).resolve()
+    shipped = ROOT / "config" / f"realtime_{args.rate / 1000:g}khz.yaml"
+    if args.rate == 500:
+        shipped = ROOT / "config" / "realtime_500hz.yaml"
+    return shipped if shipped.is_file() else bench_config(work, args.rate)
+
+
 def one_run(variant: str, args: argparse.Namespace, layout: str, work: Path) -> dict[str, Any]:
     out = work / f"{variant}-{layout}-{time.monotonic_ns()}"
     targets = [str(x) for x in [0.005, 0.0] * 20]
@@ -151,7 +163,7 @@ def one_run(variant: str, args: argparse.Namespace, layout: str, work: Path) -> 
         "--timeout",
         str(args.seconds * 6 + 120),
         "--config",
-        str(bench_config(work, args.rate)),  # gains stable at the rate
+        str(_config(args, work)),
     ]
     if layout == "composed":
         cmd.append("--compose")
@@ -227,6 +239,7 @@ def main() -> int:
     ap.add_argument("--rate", type=float, default=1000.0)
     ap.add_argument("--layouts", nargs="+", default=["composed"], choices=["composed", "separate"])
     ap.add_argument("--variants", nargs="+", default=["off", "live", "flood"])
+    ap.add_argument("--config", help="parameter YAML (default: config/realtime_<rate>.yaml)")
     ap.add_argument("--json-out")
     args = ap.parse_args()
     print(
