@@ -16,7 +16,8 @@ Arguments:
 - ``use_sim_time:=auto|true|false``: ``auto`` = true in lockstep (nodes on the stage's
   ``/clock``), false in realtime;
 - ``namespace:=<ns>`` (moves the whole axis: every topic of the contract is relative);
-- ``record:=true|false``;
+- ``record:=true|false``; ``live:=true`` (the ``live_view`` node: Foxglove WebSocket on
+  ``live_port:=8765``, docs/live.md);
 - ``start_when_subscribed:='joint_states,reference,command'``: hold the first move until
   subscribers other than the loop's nodes (e.g. a ``ros2 bag record``) are matched on those
   topics; ``wait_for_start:=true``: hold it until ``ros2 service call
@@ -92,6 +93,7 @@ def generate_launch_description() -> LaunchDescription:
         "-p", ["trajectory_generator:mode:=", mode],
         "-p", ["trajectory_generator:wait_for_start:=", LaunchConfiguration("wait_for_start")],
     ]  # fmt: skip
+    live_port = ParameterValue(LaunchConfiguration("live_port"), value_type=int)
     return LaunchDescription(
         [
             DeclareLaunchArgument("config", default_value=""),
@@ -102,6 +104,8 @@ def generate_launch_description() -> LaunchDescription:
             DeclareLaunchArgument("record", default_value="true"),
             DeclareLaunchArgument("start_when_subscribed", default_value=""),
             DeclareLaunchArgument("wait_for_start", default_value="false"),
+            DeclareLaunchArgument("live", default_value="false"),
+            DeclareLaunchArgument("live_port", default_value="8765"),
             Node(
                 package=PACKAGE,
                 executable="trajectory_generator",
@@ -147,6 +151,15 @@ def generate_launch_description() -> LaunchDescription:
                 parameters=[config, sim],
                 output="screen",
                 condition=IfCondition(LaunchConfiguration("record")),
+            ),
+            Node(
+                package=PACKAGE,
+                executable="live_view",
+                name="live_view",
+                namespace=namespace,
+                parameters=[config, sim, {"port": live_port}],
+                output="screen",
+                condition=IfCondition(LaunchConfiguration("live")),
             ),
         ]
     )
