@@ -325,7 +325,10 @@ def test_lockstep_with_the_live_view_equals_the_offline_simulator(tmp_path: Path
     assert run.returncode == 0, run.stderr[-3000:]
     assert (tmp_path / "r" / "logs" / "live_view.ready").exists()
     want, got = json.loads(sim.stdout), json.loads(run.stdout)
-    assert set(want) == set(got)
+    # the keys of `dualstage simulate`, plus the loop timing of the run (added, none renamed)
+    from dualstage_ros.core.metrics import LOOP_TIMING_KEYS
+
+    assert set(got) - set(want) == set(LOOP_TIMING_KEYS) and set(want) <= set(got)
     for key, w in want.items():
         g = got[key]
         if w is None or isinstance(w, bool):
