@@ -2,7 +2,10 @@
 
 Every node's ``main()`` runs :func:`run_nodes`: ``rclpy.init``; build the node(s); one
 ``EventsExecutor`` driven by ``spin_once(timeout_sec=...)`` (its ``spin()`` busy-loops) until a node
-says it is done; ``KeyboardInterrupt`` / ``ExternalShutdownException`` end it quietly; a
+says it is done or SIGINT / SIGTERM requests a shutdown (:mod:`._shutdown`: the signal only sets a
+flag, rclpy runs with ``SignalHandlerOptions.NO``, so no callback ever sees a ``KeyboardInterrupt``
+or a context shut down under it); ``KeyboardInterrupt`` / ``ExternalShutdownException`` (a
+library caller's own signals, ``rclpy.shutdown()`` elsewhere) end it quietly too; a
 :class:`DualStageError` at start-up (bad parameter, unstable gains, unknown driver) is printed as
 ``<node>: error: <reason>`` and the process exits with status 2 -- a node with a bad
 configuration never starts moving. ``destroy_node`` and ``rclpy.try_shutdown`` always run.
@@ -29,14 +32,17 @@ from ..core.model import DualStageModel
 from ..core.simulate import SimConfig
 from ..core.spec import ParamSpec, flat_specs, flat_specs_one
 from ..params import node_spec
+from . import _shutdown
 
 __all__ = [
     "MODES",
     "LocalBus",
     "common_specs",
+    "init_rclpy",
     "mode_spec",
     "rt_priority_spec",
     "run_nodes",
+    "running",
     "set_rt_priority",
     "steady_clock",
 ]
@@ -94,7 +100,7 @@ def wait_for_readers(pub: Any, need: int, timeout_s: float) -> bool:
     """
     deadline = time.monotonic() + timeout_s
     while pub.get_subscription_count() < need:
-        if time.monotonic() >= deadline:
+        if time.monotonic() >= deadline or _shutdown.requested():
             return False
         time.sleep(0.001)
     return True
@@ -167,6 +173,24 @@ class LocalBus:
         return n
 
 
+def init_rclpy(args: Sequence[str] | None) -> None:
+    """``rclpy.init`` for a node executable: this module's signal handlers (in the main
+    thread) instead of rclpy's, which raise in callbacks and shut the context down under them.
+    Elsewhere (a library caller's thread) rclpy's defaults stay."""
+    from rclpy.signals import SignalHandlerOptions
+
+    argv = list(args) if args is not None else None
+    if _shutdown.install():
+        rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    else:
+        rclpy.init(args=argv)
+
+
+def running() -> bool:
+    """The context is up and no shutdown was requested (the spin loops' condition)."""
+    return rclpy.ok() and not _shutdown.requested()
+
+
 def run_nodes(
     name: str,
     factory: Callable[[], Sequence[Node]],
@@ -175,14 +199,17 @@ def run_nodes(
     exit_code: Callable[[], int] | None = None,
     bus: LocalBus | None = None,
 ) -> int:
-    """Init rclpy, build the nodes, spin them on one EventsExecutor until ``done()``; with a
-    ``bus``, its queued local deliveries are run between executor events."""
+    """Init rclpy, build the nodes, spin them on one EventsExecutor until ``done()`` or a
+    shutdown request (SIGINT / SIGTERM); with a ``bus``, its queued local deliveries are run
+    between executor events."""
     from rclpy.experimental import EventsExecutor
 
-    rclpy.init(args=list(args) if args is not None else None)
+    init_rclpy(args)
     nodes: list[Node] = []
     code = 0
     try:
+        if _shutdown.requested():  # stopped during the start-up imports: build nothing
+            return code
         nodes = list(factory())
         executor: Any = EventsExecutor()
         for n in nodes:
@@ -192,7 +219,7 @@ def run_nodes(
         gc.collect()
         gc.freeze()
         spin_once = executor.spin_once
-        ok = rclpy.ok
+        ok = running
         if bus is None:
             while ok() and not (done is not None and done()):
                 spin_once(timeout_sec=0.05)
@@ -213,6 +240,7 @@ def run_nodes(
             with contextlib.suppress(Exception):  # shutting down: never mask the exit status
                 n.destroy_node()
         rclpy.try_shutdown()
+        _shutdown.finish()
     return code
 
 

@@ -233,18 +233,21 @@ def main(args: Sequence[str] | None = None) -> int:
     from rclpy.executors import ExternalShutdownException
     from rclpy.experimental import EventsExecutor
 
-    rclpy.init(args=list(args) if args is not None else None)
+    from . import _shutdown
+    from ._common import init_rclpy, running
+
+    init_rclpy(args)  # SIGINT / SIGTERM: a shutdown request, never an exception in a callback
     node: BagPlayer | None = None
     code = 0
     try:
         node = BagPlayer()
         executor: Any = EventsExecutor()
         executor.add_node(node)
-        n = node.play(executor, rclpy.ok)
+        n = node.play(executor, running)
         print(f"bag_player: published {n} messages", flush=True)
         # let reliable subscribers fetch the last samples before the publishers go away
         end = time.monotonic() + 0.5
-        while rclpy.ok() and time.monotonic() < end:
+        while running() and time.monotonic() < end:
             executor.spin_once(timeout_sec=0.05)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
@@ -255,6 +258,7 @@ def main(args: Sequence[str] | None = None) -> int:
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+        _shutdown.finish()
     return code
 
 

@@ -13,9 +13,9 @@ Subscriptions are reliable (when every publisher offers it, else best effort) wi
 ``qos_depth`` history so nothing is dropped at the reader; topics appearing later are found by a
 graph poll every ``discovery_period_s``. When the subscriptions of the known topics exist it logs
 ``ready``, sets parameter ``ready`` to true and writes ``ready_file`` (if set; content: the bag
-path). SIGINT / SIGTERM (rclpy shuts the context down) or ``duration_s`` end the recording and the
-bag is finalized; after SIGKILL see ``dualstage bag recover``. ``config_yaml_path`` stores that
-file in the bag (MCAP metadata ``dualstage_config``, key ``yaml``).
+path). SIGINT / SIGTERM (a shutdown request, see ``nodes/_shutdown.py``: a second one is
+ignored) or ``duration_s`` end the recording and the bag is finalized; after SIGKILL see
+``dualstage bag recover``. ``config_yaml_path`` stores that file in the bag (MCAP metadata ``dualstage_config``, key ``yaml``).
 """
 
 from __future__ import annotations
@@ -425,14 +425,19 @@ def main(args: Sequence[str] | None = None) -> int:
     from rclpy.executors import ExternalShutdownException
     from rclpy.experimental import EventsExecutor
 
-    rclpy.init(args=list(args) if args is not None else None)
+    from . import _shutdown
+    from ._common import init_rclpy, running
+
+    # SIGINT / SIGTERM only request the stop (no KeyboardInterrupt in a callback or in the
+    # middle of a write): the loop ends, the bag is finalized below, further signals ignored
+    init_rclpy(args)
     node: BagRecorder | None = None
     code = 0
     try:
         node = BagRecorder()
         executor: Any = EventsExecutor()
         executor.add_node(node)
-        spin_recorder(node, executor, rclpy.ok)
+        spin_recorder(node, executor, running)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except ConfigurationError as exc:
@@ -444,6 +449,7 @@ def main(args: Sequence[str] | None = None) -> int:
             print(f"bag_recorder: wrote {path} ({node.writer.message_count} messages)", flush=True)
             node.destroy_node()
         rclpy.try_shutdown()
+        _shutdown.finish()
     return code
 
 
