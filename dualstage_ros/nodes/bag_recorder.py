@@ -15,7 +15,8 @@ graph poll every ``discovery_period_s``. When the subscriptions of the known top
 ``ready``, sets parameter ``ready`` to true and writes ``ready_file`` (if set; content: the bag
 path). SIGINT / SIGTERM (a shutdown request, see ``nodes/_shutdown.py``: a second one is
 ignored) or ``duration_s`` end the recording and the bag is finalized; after SIGKILL see
-``dualstage bag recover``. ``config_yaml_path`` stores that file in the bag (MCAP metadata ``dualstage_config``, key ``yaml``).
+``dualstage bag recover``. ``config_yaml_path`` stores that file in the bag (MCAP metadata
+``dualstage_config``, key ``yaml``).
 """
 
 from __future__ import annotations
