@@ -35,6 +35,7 @@ __all__ = [
     "Supervisor",
     "Terminated",
     "handle_termination_signals",
+    "signals_deferred",
     "tail",
 ]
 
@@ -281,25 +282,61 @@ class Supervisor:
         return {c.name: c.returncode for c in children}
 
 
-def _raise_terminated(signum: int, _frame: FrameType | None) -> None:
-    raise Terminated(signum)
+class _SignalGate:
+    """State of :func:`handle_termination_signals`: the signal raised already, and whether the
+    main thread is inside :func:`signals_deferred` (an rclpy executor's spin, which invokes
+    Python callbacks from C++: an exception raised there aborts the process)."""
+
+    raised: int | None = None
+    pending: int | None = None
+    depth = 0
+
+
+def _exception_for(signum: int) -> BaseException:
+    return KeyboardInterrupt() if signum == signal.SIGINT else Terminated(signum)
+
+
+@contextlib.contextmanager
+def signals_deferred() -> Iterator[None]:
+    """Within the block a termination signal is only recorded; it is raised when the block
+    ends (wrap every rclpy ``spin_once`` of the launcher in it)."""
+    _SignalGate.depth += 1
+    try:
+        yield
+    finally:
+        _SignalGate.depth -= 1
+    if _SignalGate.depth == 0 and _SignalGate.pending is not None:
+        signum, _SignalGate.pending = _SignalGate.pending, None
+        raise _exception_for(signum)
 
 
 @contextlib.contextmanager
 def handle_termination_signals() -> Iterator[None]:
-    """Within the block, SIGTERM and SIGHUP raise :class:`Terminated` (SIGINT stays
-    ``KeyboardInterrupt``) so that the supervisor's clean-up runs on every signal that can be
-    caught. The previous handlers are restored afterwards."""
+    """Within the block, SIGTERM and SIGHUP raise :class:`Terminated` and SIGINT raises
+    ``KeyboardInterrupt`` -- once, and never inside :func:`signals_deferred` (there it is raised
+    when that block ends). The supervisor's clean-up then runs (stage shut down through its
+    lifecycle, children stopped, the recorder last) and every further signal (the second
+    Ctrl-C, a ``kill`` after it) is ignored until the block ends, so the clean-up is never cut
+    short. The previous handlers are restored afterwards."""
+
+    def on_signal(signum: int, _frame: FrameType | None) -> None:
+        if _SignalGate.raised is not None:
+            return  # already stopping
+        _SignalGate.raised = signum
+        if _SignalGate.depth > 0:
+            _SignalGate.pending = signum
+            return
+        raise _exception_for(signum)
+
+    _SignalGate.raised = _SignalGate.pending = None
     old = {}
-    for sig in (signal.SIGTERM, signal.SIGHUP):
-        old[sig] = signal.signal(sig, _raise_terminated)
-    old_int = signal.signal(signal.SIGINT, signal.default_int_handler)
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        old[sig] = signal.signal(sig, on_signal)
     try:
         yield
     finally:
         for sig, handler in old.items():
             signal.signal(sig, handler)
-        signal.signal(signal.SIGINT, old_int)
 
 
 def python_module_argv(module: str, *args: str) -> list[str]:

@@ -221,3 +221,141 @@ def test_double_sigint_at_any_moment_is_clean_and_finalizes_the_bag(tmp_path: Pa
     # the trials did cover the cases: SIGINT while recording (bag finalized) and during start-up
     assert sum(t.recording for t in trials) >= 14
     assert any(not t.recording for t in trials)
+
+
+# -- the same through `dualstage run` -------------------------------------------------------------
+
+
+@dataclass
+class RunTrial:
+    index: int
+    mode: str
+    moment: str  # when the first SIGINT comes: "start" (children importing: their handlers are
+    # installed, as in the test above), "ready" (the recorder), "moving" (the stage activated)
+    after_s: float
+    second_s: float  # the second SIGINT to the launcher and to each child, s after the first
+    tmp: Path
+    domain: int
+    code: int | None = None
+    stderr: str = ""
+    left: list[str] = field(default_factory=list)
+    logs: dict[str, str] = field(default_factory=dict)
+    recording: bool = False
+    error: str = ""
+
+
+def _children(pid: int) -> list[object]:
+    import psutil
+
+    try:
+        return list(psutil.Process(pid).children(recursive=True))
+    except psutil.NoSuchProcess:
+        return []
+
+
+def _run_launcher_trial(t: RunTrial) -> None:
+    import psutil
+
+    out = t.tmp / "run"
+    argv = [str(BIN / "dualstage"), "run", "--out", str(out), "--domain-id", str(t.domain)]
+    argv += ["--duration", "600", "--timeout", "120", "--mode", t.mode, "--quiet"]
+    if t.mode == "realtime":
+        argv += ["--rate", "1000"]
+    proc = subprocess.Popen(
+        argv,
+        env=ros_env(t.domain),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        process_group=0,  # the terminal's foreground group: Ctrl-C goes to the group
+        cwd=t.tmp,
+    )
+    kids: list[psutil.Process] = []
+    try:
+        start = time.monotonic()
+        stage_log = out / "logs" / "stage_simulator.log"
+
+        def reached() -> bool:
+            if t.moment == "start":  # the children run the package's code (importing)
+                kids = _children(proc.pid)
+                return len(kids) >= 4 and all(_handles_sigterm(k.pid) for k in kids)  # type: ignore[attr-defined]
+            if t.moment == "ready":
+                return (out / "logs" / "bag_recorder.ready").exists()
+            return stage_log.exists() and "activated" in stage_log.read_text(errors="replace")
+
+        while not reached():
+            if proc.poll() is not None or time.monotonic() - start > 60.0:
+                t.error = f"never reached {t.moment!r}"
+                return
+            time.sleep(0.01)
+        time.sleep(t.after_s)
+        t.recording = (out / "logs" / "bag_recorder.ready").exists()
+        kids = [p for p in _children(proc.pid) if isinstance(p, psutil.Process)]
+        _kill_group(proc.pid, signal.SIGINT)
+        time.sleep(t.second_s)
+        for p in [proc, *kids]:
+            with contextlib.suppress(ProcessLookupError, psutil.NoSuchProcess):
+                os.kill(p.pid, signal.SIGINT)
+        try:
+            _, t.stderr = proc.communicate(timeout=EXIT_TIMEOUT_S + 20.0)
+        except subprocess.TimeoutExpired:
+            t.error = "launcher did not exit"
+        t.code = proc.returncode
+        _, alive = psutil.wait_procs(kids, timeout=10.0)
+        t.left = [" ".join(p.cmdline()[-3:]) for p in alive]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+        for p in kids:
+            with contextlib.suppress(psutil.NoSuchProcess):
+                p.kill()
+        for log in (out / "logs").glob("*.log"):
+            t.logs[log.stem] = log.read_text(errors="replace")
+
+
+def test_ctrl_c_of_dualstage_run_twice_is_clean(tmp_path: Path) -> None:
+    from dualstage_ros.bag import bag_info
+
+    cases = [
+        ("lockstep", "start", 0.05, 0.0),
+        ("realtime", "start", 0.6, 0.1),
+        ("lockstep", "ready", 0.0, 0.02),
+        ("realtime", "ready", 0.3, 0.3),
+        ("lockstep", "moving", 0.2, 0.005),
+        ("realtime", "moving", 1.0, 0.15),
+    ]
+    trials = []
+    for i, (mode, moment, after, second) in enumerate(cases):
+        (tmp_path / f"r{i}").mkdir()
+        trials.append(RunTrial(i, mode, moment, after, second, tmp_path / f"r{i}", 190 + i % 3))
+    for b in range(0, len(trials), 3):
+        threads = [
+            threading.Thread(target=_run_launcher_trial, args=(t,)) for t in trials[b : b + 3]
+        ]
+        for th in threads:
+            th.start()
+        for th in threads:
+            th.join()
+    failures: dict[str, list[str]] = {}
+    for t in trials:
+        p = [t.error] if t.error else []
+        if t.code != 130:
+            p.append(f"launcher exit {t.code}: {t.stderr[-1500:]}")
+        if BAD.search(t.stderr):
+            p.append(f"launcher printed: {t.stderr[-1500:]}")
+        if t.left:
+            p.append(f"left alive: {t.left}")
+        for name, log in t.logs.items():
+            if m := BAD.search(log):
+                p.append(f"{name} printed {m.group(0)!r}:\n{log[-1500:]}")
+        if t.recording:
+            bag = t.tmp / "run" / "bag"
+            if not (bag / "metadata.yaml").exists():
+                p.append("bag not finalized (no metadata.yaml)")
+            else:
+                bag_info(bag)
+        if p:
+            failures[f"run trial {t.index} ({t.mode}, {t.moment} + {t.after_s} s)"] = p
+    assert not failures, "\n".join(f"{k}: {v}" for k, v in failures.items())
+    assert sum(t.recording for t in trials) >= 4

@@ -53,6 +53,7 @@ from ..launcher import (
     Terminated,
     handle_termination_signals,
     python_module_argv,
+    signals_deferred,
 )
 
 __all__ = ["RunPlan", "build_plan", "register", "run"]
@@ -323,7 +324,9 @@ class _Monitor:
         return stage if count(stage) >= count(ctrl) else ctrl
 
     def spin(self, timeout_s: float) -> None:
-        self.executor.spin_once(timeout_sec=timeout_s)
+        # a Ctrl-C while rclpy runs a callback from C++ is raised after the spin, not inside
+        with signals_deferred():
+            self.executor.spin_once(timeout_sec=timeout_s)
 
     def service_ready(self) -> bool:
         return bool(self._change.service_is_ready() and self._get.service_is_ready())
@@ -566,7 +569,8 @@ def execute(plan: RunPlan, domain_id: int | None, timeout_s: float, quiet: bool)
                 if timeout_s > 0 and time.monotonic() - run_start > timeout_s:
                     raise DualStageError(f"the run exceeded --timeout {timeout_s:g} s")
 
-            mon = _Monitor()
+            with signals_deferred():  # a Ctrl-C in the middle of rclpy's import: raised after
+                mon = _Monitor()
             try:
                 if plan.bag_dir is not None:
                     _wait_until(
