@@ -10,15 +10,20 @@ Stamps are integer nanoseconds (``stamp_ns``), as ``builtin_interfaces/Time`` (s
 (size 2, stride 2). The controller also echoes the stamp of the state it answers in
 ``layout.dim[1]`` (label ``"stamp"``, ``size = sec``, ``stride = nanosec``); it is optional for
 other publishers (a command without it is taken as the answer to the newest state).
+
+``~/run_summary`` (diagnostic_msgs/DiagnosticStatus) of the stage: its end-of-run statistics, one
+``KeyValue`` per figure, the value as ``repr(float)`` (round-trips exactly; ``nan``/``inf``
+allowed).
 """
 
 from __future__ import annotations
 
 import math
 from array import array
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
@@ -47,8 +52,10 @@ __all__ = [
     "make_internals",
     "make_joint_states",
     "make_reference",
+    "make_run_summary",
     "ns_to_time",
     "reference_from_msg",
+    "run_summary_values",
     "set_stamp",
     "time_to_ns",
 ]
@@ -262,3 +269,27 @@ def goal_value(msg: Float64) -> float:
     if not math.isfinite(x):
         raise InputError(f"goal = {x}: expected a finite target [m]")
     return float(x)
+
+
+def make_run_summary(
+    name: str, message: str, values: Mapping[str, float], hardware_id: str = ""
+) -> DiagnosticStatus:
+    """The stage's end-of-run statistics as a ``DiagnosticStatus`` (level OK)."""
+    st = DiagnosticStatus()
+    st.level = DiagnosticStatus.OK
+    st.name = name
+    st.message = message
+    st.hardware_id = hardware_id
+    st.values = [KeyValue(key=k, value=repr(float(v))) for k, v in values.items()]
+    return st
+
+
+def run_summary_values(msg: DiagnosticStatus) -> dict[str, float]:
+    """The figures of a ``~/run_summary`` message; values that are not numbers are skipped."""
+    out: dict[str, float] = {}
+    for kv in msg.values:
+        try:
+            out[str(kv.key)] = float(kv.value)
+        except ValueError:
+            continue
+    return out

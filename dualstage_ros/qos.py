@@ -8,6 +8,8 @@ exist, so the depth bounds how far the recorder may lag (2000 samples = 0.4 s at
 1 s at 2 kHz) before it loses messages; 100 lost blocks of samples under load in composed
 lockstep runs (test/test_dds_run.py). ``goal`` and ``/diagnostics`` are low-rate (depth 10).
 ``/clock`` is reliable so that every lockstep tick reaches the trajectory node.
+``~/run_summary`` (the stage's end-of-run statistics) is reliable and transient-local, depth 1:
+a reader that joins after the run still gets it while the stage is up.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ __all__ = [
     "GOAL",
     "JOINT_STATES",
     "REFERENCE",
+    "RUN_SUMMARY",
     "control_stream",
 ]
 
@@ -43,3 +46,9 @@ CONTROLLER_STATE = control_stream(2000)
 CLOCK = control_stream(2000)
 GOAL = control_stream(10)
 DIAGNOSTICS = control_stream(10)
+RUN_SUMMARY = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)

@@ -89,23 +89,6 @@ def test_run_yaml_holds_every_value_and_the_run_parameters(tmp_path: Path) -> No
     assert load_sim_config(None).controller == plan.cfg.controller
 
 
-def test_parse_stage_summary() -> None:
-    log = (
-        "[INFO] [1.0] [stage_simulator]: configured\n"
-        "[INFO] [2.0] [stage_simulator]: run done (lockstep, 1056 steps/s): steps 726, "
-        "republished 0, deadline_miss_fraction 0, latency_p50_ms nan, refused.not finite 3\n"
-    )
-    s = run_cmd.parse_stage_summary(log)
-    assert s["steps_per_s"] == 1056.0 and s["steps"] == 726.0 and s["republished"] == 0.0
-    assert s["refused.not finite"] == 3.0
-    assert s["latency_p50_ms"] != s["latency_p50_ms"]  # nan
-    rt = run_cmd.parse_stage_summary(
-        "x: run done (realtime): ticks 3001, deadline_misses 3, latency_p99_ms 0.41"
-    )
-    assert rt == {"ticks": 3001.0, "deadline_misses": 3.0, "latency_p99_ms": 0.41}
-    assert run_cmd.parse_stage_summary("no summary here") == {}
-
-
 def test_rt_priority_reaches_every_node_and_is_range_checked(tmp_path: Path) -> None:
     plan = run_cmd.build_plan(_args(tmp_path, "--rt-priority", "50"))
     assert plan.rt_priority == 50

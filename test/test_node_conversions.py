@@ -95,3 +95,24 @@ def test_internals_and_clock_and_goal() -> None:
     assert cv.goal_value(cv.make_goal(0.002)) == 0.002
     with pytest.raises(InputError, match="goal = nan"):
         cv.goal_value(Float64(data=math.nan))
+
+
+def test_run_summary_round_trip_is_exact() -> None:
+    from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+
+    values = {
+        "steps": 7500.0,
+        "deadline_miss_fraction": 1.0 / 3.0,
+        "latency_p50_ms": math.nan,
+        "latency_max_ms": math.inf,
+        "refused.not finite": 3.0,
+    }
+    msg = cv.make_run_summary("/stage_simulator", "run done (lockstep)", values, "sim")
+    assert msg.level == DiagnosticStatus.OK and msg.name == "/stage_simulator"
+    assert msg.hardware_id == "sim"
+    back = cv.run_summary_values(msg)
+    assert list(back) == list(values)
+    for k, v in values.items():
+        assert back[k] == v or (math.isnan(v) and math.isnan(back[k])), k
+    msg.values.append(KeyValue(key="note", value="not a number"))
+    assert cv.run_summary_values(msg).keys() == values.keys()

@@ -38,7 +38,6 @@ import dataclasses
 import json
 import math
 import os
-import re
 import sys
 import time
 from collections.abc import Callable
@@ -275,11 +274,13 @@ class _Monitor:
 
     def __init__(self) -> None:
         import rclpy
-        from diagnostic_msgs.msg import DiagnosticArray
+        from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
         from lifecycle_msgs.srv import ChangeState, GetState
         from rclpy.experimental import EventsExecutor
         from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
         from rclpy.signals import SignalHandlerOptions
+
+        from .. import qos as ros_qos
 
         self._rclpy = rclpy
         # the launcher handles SIGINT/SIGTERM itself (KeyboardInterrupt / Terminated)
@@ -298,6 +299,16 @@ class _Monitor:
         self.statuses: dict[str, dict[str, str]] = {}
         self.windows: list[dict[str, str]] = []  # every stage status received, in order
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, qos)
+        # the stage's end-of-run statistics (published once, transient local)
+        self.run_summary: dict[str, float] = {}
+        self.node.create_subscription(
+            DiagnosticStatus, f"/{STAGE}/run_summary", self._on_summary, ros_qos.RUN_SUMMARY
+        )
+
+    def _on_summary(self, msg: Any) -> None:
+        from ..conversions import run_summary_values
+
+        self.run_summary = run_summary_values(msg)
 
     def _on_diag(self, msg: Any) -> None:
         for st in msg.status:
@@ -472,37 +483,12 @@ def _wait_until(
         tick()
 
 
-_DONE_RE = re.compile(r"run done \((\w+)(?:, (\d+) steps/s)?\): (.*)$")
-
-
-def parse_stage_summary(log_text: str) -> dict[str, float]:
-    """The stage's end-of-run statistics from its log line
-    ``run done (<mode>[, <n> steps/s]): steps 553, ..., latency_p99_ms 0.41``."""
-    out: dict[str, float] = {}
-    for line in log_text.splitlines():
-        m = _DONE_RE.search(line)
-        if m is None:
-            continue
-        out = {}
-        if m.group(2):
-            out["steps_per_s"] = float(m.group(2))
-        for item in m.group(3).split(", "):
-            key, _, value = item.rpartition(" ")
-            try:
-                out[key] = float(value)
-            except ValueError:
-                continue
-    return out
-
-
 def _loop_stats(
-    mon: _Monitor, plan: RunPlan, cpu: _CpuMeter, active_s: float | None, stage_log: Path
+    mon: _Monitor, plan: RunPlan, cpu: _CpuMeter, active_s: float | None
 ) -> dict[str, Any]:
-    """Loop timing of the run (the stage's end-of-run summary, its diagnostics windows) and the
-    CPU use of each process [% of one core]."""
-    from ..launcher import tail
-
-    summary = parse_stage_summary(tail(stage_log, lines=400, max_bytes=1 << 20))
+    """Loop timing of the run (the stage's end-of-run summary from ``~/run_summary``, its
+    diagnostics windows) and the CPU use of each process [% of one core]."""
+    summary = dict(mon.run_summary)
 
     def num(v: Any) -> float | None:
         try:
@@ -627,8 +613,7 @@ def execute(plan: RunPlan, domain_id: int | None, timeout_s: float, quiet: bool)
                 ):
                     _stage_down(mon, sup, stage_name)
                 raise
-            stage_log = sup[stage_name].log_path
-            return _loop_stats(mon, plan, cpu, wall.get("active_s"), stage_log)
+            return _loop_stats(mon, plan, cpu, wall.get("active_s"))
     finally:
         if mon is not None:
             mon.close()

@@ -31,8 +31,10 @@ than ``watchdog_periods`` periods without a valid command hold zero input. Hardw
 (``simulated = False``) get each valid command written at once and are read at each tick.
 
 Commands that are NaN/inf, of the wrong length or beyond ``command_limit`` are refused (never
-reach the driver): the stage holds zero input and counts the reason. Statistics are logged at
-the end of the run (and at shutdown) and published on ``/diagnostics``.
+reach the driver): the stage holds zero input and counts the reason. Statistics are published
+on ``/diagnostics``; at the end of the run (:meth:`StageSimulator.summary`, plus ``steps_per_s``
+in lockstep and ``wall_s``) once on ``~/run_summary`` (diagnostic_msgs/DiagnosticStatus,
+reliable, transient local: ``dualstage run`` reads its loop statistics from it) and logged.
 """
 
 from __future__ import annotations
@@ -43,6 +45,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.duration import Duration
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rosgraph_msgs.msg import Clock
@@ -57,6 +60,7 @@ from ..conversions import (
     fill_joint_states,
     make_clock,
     make_joint_states,
+    make_run_summary,
 )
 from ..core.errors import ConfigurationError, DualStageError
 from ..core.safety import (
@@ -258,6 +262,10 @@ class StageSimulator(LifecycleNode):
         self.estop = EStopLatch()
         self.create_service(Trigger, "~/emergency_stop", self._on_emergency_stop)
         self.create_service(Trigger, "~/reset", self._on_estop_reset)
+        # end-of-run statistics (summary()), published once when the run is done
+        self._pub_summary = self.create_publisher(
+            DiagnosticStatus, "~/run_summary", qos.RUN_SUMMARY
+        )
         self._stroke = fine_stroke_of(self.cfg.driver_params)
 
     # -- counters ---------------------------------------------------------------------------
@@ -644,9 +652,25 @@ class StageSimulator(LifecycleNode):
                 if pub is not None:
                     pub.wait_for_all_acked(Duration(seconds=2.0))
         s = self.summary()
+        rate = self.steps / wall if self.lockstep and wall > 0 else None
         text = ", ".join(f"{k} {v:.6g}" for k, v in s.items())
-        rate = f", {self.steps / wall:.0f} steps/s" if self.lockstep and wall > 0 else ""
-        self.get_logger().info(f"run done ({self.cfg.mode}{rate}): {text}")
+        self.get_logger().info(
+            f"run done ({self.cfg.mode}{f', {rate:.0f} steps/s' if rate else ''}): {text}"
+        )
+        if rate is not None:
+            s["steps_per_s"] = rate
+        s["wall_s"] = wall
+        pub = self._pub_summary
+        pub.publish(
+            make_run_summary(
+                self.get_fully_qualified_name(),
+                f"run done ({self.cfg.mode})",
+                s,
+                self.cfg.driver,
+            )
+        )
+        if pub.get_subscription_count() > 0:  # the launcher reads it right after the exit
+            pub.wait_for_all_acked(Duration(seconds=2.0))
 
     # -- safety (issue 5) ----------------------------------------------------------------------
     def _account(self, sample: Any) -> None:
