@@ -4,8 +4,9 @@ A terminal's Ctrl-C sends SIGINT to the whole process group, and ``ros2 launch``
 more SIGINT to each node (then SIGTERM, then SIGKILL). Each trial starts the four executables
 (the console scripts ``ros2 run`` starts: trajectory_generator, pcsmc_controller,
 stage_simulator, bag_recorder) in one process group, sends SIGINT to the group at a varied moment
-(during the start-up imports, while waiting for peers, during the move, at rest) and a second
-SIGINT to each process at a varied delay after it (a SIGTERM to some, as launch escalates).
+(during the start-up imports, while waiting for peers, during the move, at rest; SIGTERM in every
+fifth trial, a plain ``kill``) and a second SIGINT to each process at a varied delay after it
+(a SIGTERM to some, as launch escalates).
 Every process must exit with status 0 within the time-out, print no traceback / abort / fatal
 error, and -- when the recorder was recording when the first signal came -- leave a finalized
 bag (metadata.yaml, MCAP summary read by the reader). Trials run in parallel batches, each on its
@@ -54,6 +55,7 @@ class Trial:
     # package's handlers are installed in every process, i.e. during the start-up imports)
     second_s: dict[str, float]  # delay of the second signal to each process after the first
     second_sig: dict[str, int]
+    first_sig: int
     tmp: Path
     domain: int
     codes: dict[str, int | None] = field(default_factory=dict)
@@ -133,7 +135,7 @@ def _run_trial(t: Trial) -> None:
             time.sleep(-t.first_s)
         t.recording = (t.tmp / "ready").exists()
         first = time.monotonic()
-        _kill_group(pgid, signal.SIGINT)
+        _kill_group(pgid, t.first_sig)
         for name, delay in sorted(t.second_s.items(), key=lambda kv: kv[1]):
             time.sleep(max(0.0, first + delay - time.monotonic()))
             if procs[name].poll() is None:
@@ -197,6 +199,7 @@ def _trials(tmp: Path, n: int, seed: int) -> list[Trial]:
                 firsts[i % len(firsts)] + rng.uniform(0.0, 0.05),
                 seconds,
                 sigs,
+                signal.SIGTERM if i % 5 == 4 else signal.SIGINT,  # a plain `kill` of the group
                 sub,
                 DOMAINS[i % BATCH],
             )
