@@ -40,6 +40,9 @@ __all__ = [
 ]
 
 _PR_SET_PDEATHSIG = 1
+#: a child stopped within this time of its start is first given up to this long to install its
+#: signal handlers (see :meth:`Child.starting`) [s]
+START_GRACE_S = 1.0
 
 
 class ChildFailedError(DualStageError):
@@ -134,6 +137,22 @@ class Child:
         except (ProcessLookupError, PermissionError):
             with contextlib.suppress(ProcessLookupError):
                 self.popen.send_signal(sig)
+
+    def starting(self) -> bool:
+        """Alive, started less than :data:`START_GRACE_S` ago and not yet catching SIGTERM
+        (Linux ``/proc``: the package's node executables install their shutdown handlers as the
+        first thing they import; before that a SIGINT meets Python's default handler and its
+        traceback). False where it cannot be told."""
+        if not self.alive() or time.monotonic() - self.started_at > START_GRACE_S:
+            return False
+        try:
+            text = Path(f"/proc/{self.pid}/status").read_text()
+        except OSError:
+            return False
+        for line in text.splitlines():
+            if line.startswith("SigCgt:"):
+                return not int(line.split()[1], 16) & (1 << (signal.SIGTERM - 1))
+        return False
 
     def wait(self, timeout_s: float) -> int | None:
         try:
@@ -267,6 +286,10 @@ class Supervisor:
             (signal.SIGTERM, self.sigterm_timeout_s),
             (signal.SIGKILL, 5.0),
         )
+        # a child still in its interpreter's start-up gets its shutdown handlers first (bounded)
+        deadline = time.monotonic() + START_GRACE_S
+        while any(c.starting() for c in children) and time.monotonic() < deadline:
+            time.sleep(0.005)
         for sig, timeout in ladder:
             running = [c for c in children if c.alive()]
             if not running:

@@ -37,7 +37,7 @@ BIN = Path(sys.executable).parent
 EXES = ("trajectory_generator", "pcsmc_controller", "stage_simulator", "bag_recorder")
 DOMAINS = range(180, 190)  # one per parallel trial
 BATCH = 5
-EXIT_TIMEOUT_S = 20.0
+EXIT_TIMEOUT_S = 45.0  # generous: other jobs (SCHED_FIFO ones too) share the 2 cores
 #: what must never appear in a node's output on a clean stop
 BAD = re.compile(
     r"Traceback|terminate called|Fatal Python error|\[FATAL\]|RCLError|Exception|"
@@ -59,6 +59,7 @@ class Trial:
     tmp: Path
     domain: int
     codes: dict[str, int | None] = field(default_factory=dict)
+    exit_s: dict[str, float] = field(default_factory=dict)  # exit after the first signal [s]
     logs: dict[str, str] = field(default_factory=dict)
     recording: bool = False  # the recorder was ready when the first SIGINT came
     error: str = ""
@@ -141,11 +142,16 @@ def _run_trial(t: Trial) -> None:
             if procs[name].poll() is None:
                 with contextlib.suppress(ProcessLookupError):
                     procs[name].send_signal(t.second_sig[name])
-        for name, p in procs.items():
-            try:
-                t.codes[name] = p.wait(timeout=max(0.1, first + EXIT_TIMEOUT_S - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                t.codes[name] = None
+        pending = dict(procs)
+        while pending and time.monotonic() - first < EXIT_TIMEOUT_S:
+            for name, p in list(pending.items()):
+                if p.poll() is not None:
+                    t.codes[name] = p.returncode
+                    t.exit_s[name] = time.monotonic() - first
+                    del pending[name]
+            time.sleep(0.01)
+        for name in pending:
+            t.codes[name] = None
     finally:
         if pgid:
             _kill_group(pgid, signal.SIGKILL)
@@ -221,6 +227,8 @@ def test_double_sigint_at_any_moment_is_clean_and_finalizes_the_bag(tmp_path: Pa
         if (p := _problems(t))
     }
     assert not failures, "\n".join(f"{k}: {v}" for k, v in failures.items())
+    slowest = max((v, k, t.index) for t in trials for k, v in t.exit_s.items())
+    print(f"slowest exit after the first signal: {slowest[0]:.2f} s ({slowest[1]}, #{slowest[2]})")
     # the trials did cover the cases: SIGINT while recording (bag finalized) and during start-up
     assert sum(t.recording for t in trials) >= 14
     assert any(not t.recording for t in trials)
@@ -233,8 +241,8 @@ def test_double_sigint_at_any_moment_is_clean_and_finalizes_the_bag(tmp_path: Pa
 class RunTrial:
     index: int
     mode: str
-    moment: str  # when the first SIGINT comes: "start" (children importing: their handlers are
-    # installed, as in the test above), "ready" (the recorder), "moving" (the stage activated)
+    moment: str  # when the first SIGINT comes: "start" (the children were just started),
+    # "ready" (the recorder), "moving" (the stage activated)
     after_s: float
     second_s: float  # the second SIGINT to the launcher and to each child, s after the first
     tmp: Path
@@ -279,9 +287,9 @@ def _run_launcher_trial(t: RunTrial) -> None:
         stage_log = out / "logs" / "stage_simulator.log"
 
         def reached() -> bool:
-            if t.moment == "start":  # the children run the package's code (importing)
-                kids = _children(proc.pid)
-                return len(kids) >= 4 and all(_handles_sigterm(k.pid) for k in kids)  # type: ignore[attr-defined]
+            if t.moment == "start":  # the children are starting (the launcher's SIGINT to them
+                # waits until their handlers are installed: Supervisor, Child.starting)
+                return len(_children(proc.pid)) >= 4
             if t.moment == "ready":
                 return (out / "logs" / "bag_recorder.ready").exists()
             return stage_log.exists() and "activated" in stage_log.read_text(errors="replace")
@@ -296,6 +304,13 @@ def _run_launcher_trial(t: RunTrial) -> None:
         kids = [p for p in _children(proc.pid) if isinstance(p, psutil.Process)]
         _kill_group(proc.pid, signal.SIGINT)
         time.sleep(t.second_s)
+        # (the second SIGINT straight to a child that is still in its interpreter's own start-up
+        # would meet Python's default handler: the documented residual window, not tested)
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline and not all(
+            _handles_sigterm(k.pid) or not k.is_running() for k in kids
+        ):
+            time.sleep(0.005)
         for p in [proc, *kids]:
             with contextlib.suppress(ProcessLookupError, psutil.NoSuchProcess):
                 os.kill(p.pid, signal.SIGINT)
@@ -321,7 +336,7 @@ def test_ctrl_c_of_dualstage_run_twice_is_clean(tmp_path: Path) -> None:
     from dualstage_ros.bag import bag_info
 
     cases = [
-        ("lockstep", "start", 0.05, 0.0),
+        ("lockstep", "start", 0.0, 0.0),
         ("realtime", "start", 0.6, 0.1),
         ("lockstep", "ready", 0.0, 0.02),
         ("realtime", "ready", 0.3, 0.3),

@@ -38,6 +38,7 @@ import dataclasses
 import json
 import math
 import os
+import signal
 import sys
 import time
 from collections.abc import Callable
@@ -691,6 +692,9 @@ def run(args: argparse.Namespace) -> int:
         print(f"{prefix}: logs in {plan.out_dir / 'logs'}", file=sys.stderr)
         return 1
     except (KeyboardInterrupt, Terminated):
+        # every child is stopped; a late second Ctrl-C must not kill the exiting launcher
+        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+            signal.signal(sig, signal.SIG_IGN)
         print(
             f"{prefix}: interrupted; every process stopped (logs in {plan.out_dir})",
             file=sys.stderr,

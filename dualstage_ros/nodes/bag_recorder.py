@@ -435,6 +435,8 @@ def main(args: Sequence[str] | None = None) -> int:
     node: BagRecorder | None = None
     code = 0
     try:
+        if _shutdown.requested():  # stopped during the start-up imports: no bag to write
+            return code
         node = BagRecorder()
         executor: Any = EventsExecutor()
         executor.add_node(node)
