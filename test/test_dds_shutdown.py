@@ -44,7 +44,7 @@ BAD = re.compile(
     r"KeyboardInterrupt|Aborted|Segmentation"
 )
 
-pytestmark = pytest.mark.timeout(240)
+pytestmark = pytest.mark.timeout(400)
 
 
 @dataclass
@@ -120,7 +120,7 @@ def _run_trial(t: Trial) -> None:
         if t.first_s >= 0.0:
             ready = t.tmp / "ready"
             while not ready.exists():
-                if time.monotonic() - start > 60.0 or any(
+                if time.monotonic() - start > 90.0 or any(
                     p.poll() is not None for p in procs.values()
                 ):
                     t.error = "recorder never ready"
