@@ -56,6 +56,7 @@ EXECUTABLES = frozenset(
         "stage_simulator",
         "bag_recorder",
         "bag_player",
+        "live_view",
         "dualstage_composed",
         "composed",
     }

@@ -25,7 +25,6 @@ from __future__ import annotations
 import contextlib
 import os
 import queue
-import signal
 import threading
 import time
 from collections.abc import Sequence
@@ -513,16 +512,10 @@ def _msg_class(msgtype: str) -> Any:
 def main(args: Sequence[str] | None = None) -> int:
     """Console entry point ``live_view`` (``--ros-args -p port:=8765 -p decimation:=10 ...``).
 
-    SIGINT / SIGTERM end the spin loop between callbacks (a KeyboardInterrupt raised inside a
-    callback that the executor runs from C++ would abort the process)."""
-    stop = threading.Event()
-
-    def factory() -> list[Node]:
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, lambda *_: stop.set())
-        return [LiveView()]
-
-    return run_nodes("live_view", factory, args, done=stop.is_set)
+    SIGINT / SIGTERM request a shutdown (:func:`run_nodes`, ``nodes/_shutdown.py``): the spin
+    loop ends between callbacks (a KeyboardInterrupt raised inside a callback that the executor
+    runs from C++ would abort the process)."""
+    return run_nodes("live_view", lambda: [LiveView()], args)
 
 
 if __name__ == "__main__":
