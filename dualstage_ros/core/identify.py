@@ -1,0 +1,662 @@
+"""Identify ``y'' + a y' = b (u + psi)`` of each stage from a record of positions and inputs.
+
+Model per stage (issue 11), with ``psi = c - F_c sgn(y')``: a constant offset ``c`` and Coulomb
+friction ``F_c`` (both normalized), on the exact ZOH discretization the plant and the controller
+use (``E = exp(-a dt)``, ``g = dt phi1(a dt)``, ``h = dt^2 phi2(a dt)``; :mod:`.plant`)::
+
+    v_{k+1} = E v_k + g b w_k,    y_{k+1} = y_k + g v_k + h b w_k,
+    w_k = u_{k-d} + c - F_c s_k,  s_k = sgn(v) over [t_k, t_k+1)   (0 at rest / reversal)
+
+with ``u_{k-d}`` the command computed from sample ``k - d`` (``d`` the state -> command delay in
+periods). The record is cut into ``S`` segments of ``L`` samples; each segment has its own
+unknown initial position and velocity (nuisance parameters), so no velocity measurement is
+needed, a slowly drifting disturbance cannot accumulate over the record, and the fit is an
+output-error fit of positions over each segment::
+
+    y_{s,n} = y0_s + F_n(a) v0_s + b R^u_{s,n}(a) + (b c) R^1_{s,n}(a) + (b F_c) R^s_{s,n}(a)
+
+(``F_n`` the position response to a unit initial velocity, ``R^x`` to the input sequence ``x``
+from rest). For a fixed ``a`` it is linear in everything else: the nuisance columns are
+projected out per segment and ``(b, b c, b F_c)`` solved by least squares; ``a`` minimizes the
+residual over a grid then a golden-section search (variable projection). ``d`` is the integer
+delay with the smallest residual over ``0 .. max_delay``: the measured delay.
+
+Confidence intervals (95 %): the covariance of ``(a, b, b c, b F_c)`` from the Jacobian ``J``
+of the projected residual, the larger of the classical ``sigma^2 (J'J)^-1`` and the
+segment-clustered sandwich ``(J'J)^-1 (sum_s J_s' r_s r_s' J_s) (J'J)^-1 S/(S-1)`` (residuals
+correlated inside a segment -- unmodelled disturbances, quantization -- widen it), with the
+Student-t quantile at ``S - 1`` degrees of freedom; ``c`` and ``F_c`` by the delta method.
+Where the record cannot pin a parameter (the fine stage's ``a``: within its stroke the damping
+term is a per cent of the inertial one) the interval is wide and says so.
+
+:func:`identify` refuses (:class:`ExcitationError`, naming the stage and what is missing) a
+record that does not excite a stage: too few samples, a constant input, a motion below the
+position resolution, or a ``b`` that the record pins only to worse than ``max_b_rel_ci``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .errors import InputError
+from .model import DualStageModel, StageModel
+
+__all__ = [
+    "DualStageFit",
+    "ExcitationError",
+    "StageFit",
+    "fit_stage",
+    "identify",
+    "identify_run",
+    "t_quantile_975",
+]
+
+FloatArray = NDArray[np.float64]
+ArrayLikeF = Any  # array-like of floats (list, numpy array)
+
+
+class ExcitationError(InputError):
+    """The record does not excite a stage enough to identify it (the message says what lacks)."""
+
+
+@dataclass(frozen=True)
+class StageFit:
+    """Identified model of one stage; SI units, ``*_ci95`` = 95 % confidence interval."""
+
+    stage: str
+    a: float  # viscous pole [1/s] (incl. any viscous friction: it is indistinguishable)
+    a_ci95: tuple[float, float]
+    b: float  # acceleration at full normalized input [m/s^2]
+    b_ci95: tuple[float, float]
+    coulomb: float  # Coulomb friction F_c (normalized input)
+    coulomb_ci95: tuple[float, float]
+    offset: float  # constant input offset c (normalized input)
+    offset_ci95: tuple[float, float]
+    residual_rms_m: float  # RMS of the position residual [m]
+    motion_rms_m: float  # RMS of the position about each segment's free motion [m]
+    samples: int
+    segments: int
+    disturbance_hz: tuple[float, ...]  # periodic disturbances found and modelled [Hz]
+    t: FloatArray = field(repr=False, compare=False)  # fitted sample times [s]
+    y: FloatArray = field(repr=False, compare=False)  # measured positions [m]
+    y_model: FloatArray = field(repr=False, compare=False)  # model response [m]
+
+    @property
+    def b_rel_ci(self) -> float:
+        """Half-width of the b interval relative to b."""
+        return 0.5 * (self.b_ci95[1] - self.b_ci95[0]) / abs(self.b)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready summary (SI units)."""
+        return {
+            "a": self.a,
+            "a_ci95": list(self.a_ci95),
+            "b": self.b,
+            "b_ci95": list(self.b_ci95),
+            "coulomb": self.coulomb,
+            "coulomb_ci95": list(self.coulomb_ci95),
+            "offset": self.offset,
+            "offset_ci95": list(self.offset_ci95),
+            "residual_rms_m": self.residual_rms_m,
+            "fit_ratio": self.residual_rms_m / self.motion_rms_m if self.motion_rms_m else None,
+            "samples": self.samples,
+            "segments": self.segments,
+            "periodic_disturbance_hz": list(self.disturbance_hz),
+        }
+
+    def model(self, a_min: float = 1.0e-3) -> StageModel:
+        """The nominal model ``(a, b)``; ``a`` raised to ``a_min`` if the fit put it at or below
+        zero (a passive stage has ``a > 0``; within its interval that means "unmeasurable")."""
+        return StageModel(a=max(self.a, a_min), b=self.b)
+
+
+@dataclass(frozen=True)
+class DualStageFit:
+    """Both stages and the measured state -> command delay."""
+
+    coarse: StageFit
+    fine: StageFit
+    delay_periods: int
+    control_rate_hz: float
+    residual_by_delay: dict[int, float] = field(default_factory=dict)
+
+    @property
+    def delay_s(self) -> float:
+        """Measured delay [s]."""
+        return self.delay_periods / self.control_rate_hz
+
+    def model(self) -> DualStageModel:
+        """Nominal models of both stages (see :meth:`StageFit.model`)."""
+        return DualStageModel(coarse=self.coarse.model(), fine=self.fine.model())
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready summary (SI units): ``{"coarse": {...}, "fine": {...}, "delay_...": ...}``."""
+        return {
+            "coarse": self.coarse.to_dict(),
+            "fine": self.fine.to_dict(),
+            "delay_periods": self.delay_periods,
+            "delay_s": self.delay_s,
+            "control_rate_hz": self.control_rate_hz,
+            "residual_by_delay": {str(k): v for k, v in self.residual_by_delay.items()},
+        }
+
+
+_T975 = (
+    12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228,
+    2.201, 2.179, 2.160, 2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086,
+    2.080, 2.074, 2.069, 2.064, 2.060, 2.056, 2.052, 2.048, 2.045, 2.042,
+)  # fmt: skip
+
+
+def t_quantile_975(dof: int) -> float:
+    """Two-sided 95 % Student-t quantile: table up to 30 degrees of freedom, then the
+    Cornish-Fisher expansion (error < 1e-4)."""
+    if dof < 1:
+        raise InputError(f"dof = {dof!r}: expected >= 1 degree of freedom")
+    if dof <= len(_T975):
+        return _T975[dof - 1]
+    z = 1.959963984540054
+    n = float(dof)
+    return float(z + (z**3 + z) / (4 * n) + (5 * z**5 + 16 * z**3 + 3 * z) / (96 * n * n))
+
+
+# ----------------------------------------------------------------------------- the fit
+
+
+def _zoh(a: float, dt: float) -> tuple[float, float, float]:
+    from .plant import phi1, phi2
+
+    x = a * dt
+    return math.exp(-x), dt * phi1(x), dt * dt * phi2(x)
+
+
+class _Problem:
+    """Segmented record of one stage and the variable-projection residual as a function of a.
+
+    Columns (responses of the masked ZOH recursion, b = 1): nuisance per segment -- initial
+    position, initial velocity and, for ``disturbance_order >= 0``, a disturbance polynomial of
+    that order in time; global -- ``u``, the constant offset (only for ``disturbance_order < 0``)
+    and ``-sgn(v)``. ``moving[k] = 0`` (at rest) zeroes the input and the velocity of that
+    interval: stuck on friction, the stage does not move whatever the drive.
+    """
+
+    def __init__(
+        self,
+        y: FloatArray,
+        u: FloatArray,
+        sig: FloatArray,
+        dt: float,
+        seg_len: int,
+        disturbance_order: int,
+        coulomb: bool,
+        freqs_hz: tuple[float, ...] = (),
+        t0: float = 0.0,
+    ) -> None:
+        s = y.shape[0] // seg_len
+        n = s * seg_len
+        self.dt = dt
+        self.y = y[:n].reshape(s, seg_len)
+        mov = (sig[:n] != 0.0).astype(np.float64).reshape(s, seg_len)
+        self.mov = mov
+        tl = (np.arange(seg_len) - 0.5 * seg_len) * dt
+        cols_w: list[FloatArray] = []
+        nuis = 1  # the v0 column (the y0 column is added after the recursion)
+        cols_w.append(np.zeros((s, seg_len)))  # v0: no input, unit initial velocity
+        for o in range(disturbance_order + 1):
+            cols_w.append(mov * (tl[None, :] / (seg_len * dt)) ** o)
+            nuis += 1
+        self.n_nuis = nuis + 1
+        cols_w.append(mov * u[:n].reshape(s, seg_len))
+        if disturbance_order < 0:
+            cols_w.append(mov.copy())
+        tk = (t0 + np.arange(n) * dt).reshape(s, seg_len)
+        for f in freqs_hz:
+            cols_w.append(mov * np.sin(2.0 * math.pi * f * tk))
+            cols_w.append(mov * np.cos(2.0 * math.pi * f * tk))
+        if coulomb:
+            cols_w.append(-sig[:n].reshape(s, seg_len))
+        self.w = np.stack(cols_w, axis=2)  # (S, L, m)
+        self.v0 = np.zeros(self.w.shape[2])
+        self.v0[0] = 1.0
+
+    def responses(self, a: float) -> FloatArray:
+        """Position responses (S, L, 1 + m): column 0 the initial position."""
+        e, g, h = _zoh(a, self.dt)
+        s, n_len, m = self.w.shape
+        out = np.empty((s, n_len, m + 1))
+        out[:, :, 0] = 1.0
+        y = np.zeros((s, m))
+        v = np.tile(self.v0, (s, 1))
+        w, mov = self.w, self.mov
+        for k in range(n_len):
+            out[:, k, 1:] = y
+            wk = w[:, k, :]
+            mk = mov[:, k, None]
+            y = y + mk * (g * v + h * wk)
+            v = mk * (e * v + g * wk)
+        return out
+
+    def design(self, a: float) -> tuple[FloatArray, FloatArray]:
+        """Projected global regressors (S, L, p) and projected positions (S, L)."""
+        x = self.responses(a)
+        kz = self.n_nuis
+        q, _ = np.linalg.qr(x[:, :, :kz])  # (S, L, kz), batched
+        xg = x[:, :, kz:]
+        xp = xg - q @ (np.swapaxes(q, 1, 2) @ xg)
+        yv = self.y[:, :, None]
+        yp = (yv - q @ (np.swapaxes(q, 1, 2) @ yv))[:, :, 0]
+        return xp, yp
+
+    def solve(self, a: float) -> tuple[float, FloatArray, FloatArray]:
+        """RSS, global parameters and the projected residual (S, L) at ``a``."""
+        xp, yp = self.design(a)
+        m = xp.shape[2]
+        theta, *_ = np.linalg.lstsq(xp.reshape(-1, m), yp.reshape(-1), rcond=None)
+        r = yp - (xp @ theta)
+        return float(np.sum(r * r)), theta, r
+
+    def residual(self, a: float, theta: FloatArray) -> FloatArray:
+        xp, yp = self.design(a)
+        res: FloatArray = yp - xp @ theta
+        return res
+
+
+def _golden(fun: Any, lo: float, hi: float, iters: int = 40) -> float:
+    gr = (math.sqrt(5.0) - 1.0) / 2.0
+    c, d = hi - gr * (hi - lo), lo + gr * (hi - lo)
+    fc, fd = fun(c), fun(d)
+    for _ in range(iters):
+        if fc < fd:
+            hi, d, fd = d, c, fc
+            c = hi - gr * (hi - lo)
+            fc = fun(c)
+        else:
+            lo, c, fc = c, d, fd
+            d = lo + gr * (hi - lo)
+            fd = fun(d)
+    return 0.5 * (lo + hi)
+
+
+def _peak_frequency(r: FloatArray, dt: float) -> float | None:
+    """Frequency [Hz] of the largest peak of the segment-averaged (Hann) spectrum of the
+    residual's second difference (an acceleration: a periodic disturbance shows as a line)."""
+    r = np.diff(r, 2, axis=1)
+    s, n = r.shape
+    if n < 16:
+        return None
+    win = np.hanning(n)
+    spec = np.mean(np.abs(np.fft.rfft(r * win[None, :], n=8 * n, axis=1)) ** 2, axis=0)
+    freqs = np.fft.rfftfreq(8 * n, dt)
+    lo = 8  # skip the bins the per-segment projection empties (< ~1 / segment length)
+    if spec.shape[0] <= lo + 1:
+        return None
+    hi = int(np.searchsorted(freqs, 0.1 / dt))  # up to a tenth of the sample rate
+    if hi <= lo + 1:
+        return None
+    k = lo + int(np.argmax(spec[lo:hi]))
+    return float(freqs[k])
+
+
+def _a_grid(dt: float, seg_s: float) -> FloatArray:
+    a_max = min(2000.0, 50.0 / seg_s, 0.5 / dt)
+    pos = np.geomspace(0.05, a_max, 22)
+    neg = -np.geomspace(min(50.0, a_max), 0.05, 6)
+    return np.concatenate([neg, [0.0], pos])
+
+
+def _motion_signs(y: FloatArray, v: FloatArray | None, dt: float) -> FloatArray:
+    """``sgn(y')`` over each interval ``[t_k, t_k+1)``; 0 at rest (within the resolution)."""
+    n = y.shape[0]
+    if v is not None:
+        vm = np.empty(n)
+        vm[:-1] = 0.5 * (v[:-1] + v[1:])
+        vm[-1] = v[-1]
+        thr = 1e-6 * max(float(np.max(np.abs(v))), 1e-300)
+        return np.where(np.abs(vm) > thr, np.sign(vm), 0.0)
+    d = np.diff(y)
+    nz = np.abs(d[d != 0.0])
+    q = float(np.min(nz)) if nz.size else 0.0
+    m = max(1, int(round(4.0e-4 / dt)))
+    pad = np.concatenate([np.full(m, y[0]), y, np.full(m, y[-1])])
+    span = pad[2 * m :] - pad[: -2 * m]  # y_{k+m} - y_{k-m}
+    sig = np.empty(n)
+    sig[:] = span[:n]
+    return np.where(np.abs(sig) > 3.0 * q, np.sign(sig), 0.0)
+
+
+def _stage_checks(name: str, y: FloatArray, u: FloatArray, seg_len: int, min_segments: int) -> None:
+    n = y.shape[0]
+    if n < seg_len * min_segments:
+        raise ExcitationError(
+            f"{name} stage: {n} samples; expected at least {seg_len * min_segments} "
+            f"({min_segments} segments of {seg_len}) to identify it"
+        )
+    if not (np.all(np.isfinite(y)) and np.all(np.isfinite(u))):
+        raise InputError(f"{name} stage: positions and inputs must be finite")
+    su = float(np.std(u))
+    if su < 1.0e-3:
+        raise ExcitationError(
+            f"{name} stage: the input is constant (std {su:.2g}, expected >= 0.001 normalized): "
+            "no excitation; run `dualstage identify --run` or move the stage"
+        )
+    d = np.diff(y)
+    nz = np.abs(d[d != 0.0])
+    q = float(np.min(nz)) if nz.size else 0.0
+    rng = float(np.ptp(y))
+    if rng <= 0.0 or (q > 0.0 and rng < 100.0 * q):
+        raise ExcitationError(
+            f"{name} stage: it moved {rng:.3g} m, expected at least 100 position steps "
+            f"({100.0 * q:.3g} m): not excited"
+        )
+
+
+def fit_stage(
+    name: str,
+    y: ArrayLikeF,
+    u: ArrayLikeF,
+    dt: float,
+    *,
+    v: ArrayLikeF | None = None,
+    delay_periods: int = 0,
+    segment_s: float = 0.1,
+    disturbance_order: int = -1,
+    harmonics: int = 1,
+    t0: float = 0.0,
+    min_segments: int = 6,
+) -> StageFit:
+    """Fit one stage (see the module docstring); ``u[k]`` computed from sample ``k``.
+
+    ``disturbance_order``: -1 = one constant offset over the record; 0, 1 = an unknown
+    disturbance polynomial of that order in each segment (for a stage whose excitation is
+    small against its disturbances, e.g. the fine stage; the offset reported is then the mean
+    of the segments' disturbance at their midpoints).
+    """
+    ya = np.asarray(y, dtype=np.float64)
+    ua = np.asarray(u, dtype=np.float64)
+    if ya.ndim != 1 or ua.shape != ya.shape:
+        raise InputError(f"{name} stage: y and u must be 1-D arrays of one length")
+    if not (math.isfinite(dt) and dt > 0.0):
+        raise InputError(f"dt = {dt!r}: expected a finite period > 0 [s]")
+    if disturbance_order not in (-1, 0, 1, 2):
+        raise InputError(f"disturbance_order = {disturbance_order!r}: expected -1, 0, 1 or 2")
+    va = None if v is None else np.asarray(v, dtype=np.float64)
+    d = int(delay_periods)
+    if d < 0 or d >= ya.shape[0] // 2:
+        raise InputError(f"delay_periods = {delay_periods!r}: expected an integer >= 0, small")
+    if d:  # w_k = u_{k-d}: drop the first d samples
+        ya, ua = ya[d:], ua[:-d]
+        va = None if va is None else va[d:]
+    seg_len = max(8, int(round(segment_s / dt)))
+    _stage_checks(name, ya, ua, seg_len, min_segments)
+    sig = _motion_signs(ya, va, dt)
+    if float(np.mean(np.abs(sig))) < 0.2:
+        raise ExcitationError(
+            f"{name} stage: it is at rest in {100 * (1 - float(np.mean(np.abs(sig)))):.0f} % of "
+            "the samples (expected moving in >= 20 %): not excited"
+        )
+    grid = _a_grid(dt, seg_len * dt)
+
+    def fit_a(pr: _Problem) -> float:
+        rss = [pr.solve(float(a))[0] for a in grid]
+        i = int(np.argmin(rss))
+        lo = float(grid[max(i - 1, 0)])
+        hi = float(grid[min(i + 1, len(grid) - 1)])
+        return _golden(lambda a: pr.solve(a)[0], lo, hi, 24) if hi > lo else float(grid[i])
+
+    def problem(freqs: tuple[float, ...]) -> _Problem:
+        return _Problem(ya, ua, sig, dt, seg_len, disturbance_order, True, freqs, t0)
+
+    prob = problem(())
+    a_hat = fit_a(prob)
+    freqs: tuple[float, ...] = ()
+    for _ in range(harmonics):  # periodic disturbances: add the strongest, keep if it helps
+        rss0, _theta0, r0 = prob.solve(a_hat)
+        f0 = _peak_frequency(r0, dt)
+        if f0 is None:
+            break
+        df = 1.0 / (seg_len * dt)
+        f_grid = np.linspace(max(0.5 * df, f0 - df), f0 + df, 13)
+        rss_f = [problem((*freqs, float(f))).solve(a_hat)[0] for f in f_grid]
+        j = int(np.argmin(rss_f))
+        f_lo, f_hi = float(f_grid[max(j - 1, 0)]), float(f_grid[min(j + 1, 12)])
+        f_best = _golden(lambda f: problem((*freqs, f)).solve(a_hat)[0], f_lo, f_hi, 16)
+        cand = problem((*freqs, f_best))
+        a_c = fit_a(cand)
+        if cand.solve(a_c)[0] > 0.5 * rss0:
+            break
+        freqs, prob, a_hat = (*freqs, f_best), cand, a_c
+    rss_hat, theta, r = prob.solve(a_hat)
+    xp, yp = prob.design(a_hat)
+    da = 1e-4 * max(1.0, abs(a_hat))
+    dr_da = (prob.residual(a_hat + da, theta) - prob.residual(a_hat - da, theta)) / (2 * da)
+    s_cnt, l_len, m = xp.shape
+    jac = np.concatenate([-dr_da[:, :, None], xp], axis=2)  # d(prediction)/d(a, theta)
+    p = m + 1
+    jf = jac.reshape(-1, p)
+    jtj = jf.T @ jf
+    try:
+        inv = np.linalg.inv(jtj)
+    except np.linalg.LinAlgError as exc:
+        raise ExcitationError(f"{name} stage: the parameters are not identifiable ({exc})") from exc
+    dof = s_cnt * (l_len - prob.n_nuis) - p
+    cov_cl = rss_hat / max(dof, 1) * inv
+    g_s = np.einsum("slp,sl->sp", jac, r)  # per-segment score
+    cov_rob = inv @ (g_s.T @ g_s) @ inv * (s_cnt / (s_cnt - 1.0))
+    # one covariance: the robust correlation structure with the larger of the two variances
+    sd = np.sqrt(np.maximum(np.diag(cov_cl), np.diag(cov_rob)))
+    d_rob = np.sqrt(np.maximum(np.diag(cov_rob), 1e-300))
+    cov = cov_rob / np.outer(d_rob, d_rob) * np.outer(sd, sd)
+    b = float(theta[0])
+    if not b > 0.0:
+        raise ExcitationError(
+            f"{name} stage: the fitted b = {b:.3g} m/s^2 is not positive: the record does not "
+            "excite the stage (or the input sign is inverted)"
+        )
+
+    def ratio_var(j: int) -> float:  # variance of theta_j / b (delta method)
+        grad = np.zeros(p)
+        grad[1] = -float(theta[j]) / (b * b)
+        grad[1 + j] = 1.0 / b
+        return float(grad @ cov @ grad)
+
+    # nuisance per segment (for the model response and the per-segment disturbance)
+    x = prob.responses(a_hat)
+    kz = prob.n_nuis
+    z = x[:, :, :kz]
+    rest = prob.y - x[:, :, kz:] @ theta
+    gam = np.stack([np.linalg.lstsq(z[i], rest[i], rcond=None)[0] for i in range(s_cnt)])
+    y_model = (x[:, :, kz:] @ theta + np.einsum("slk,sk->sl", z, gam)).reshape(-1)
+    est = [a_hat, b, float(theta[m - 1]) / b]
+    var = [float(cov[0, 0]), float(cov[1, 1]), ratio_var(m - 1)]
+    if disturbance_order < 0:
+        est.append(float(theta[1]) / b)
+        var.append(ratio_var(1))
+    else:
+        seg_c = gam[:, 2] / b
+        est.append(float(np.mean(seg_c)))
+        var.append(float(np.var(seg_c, ddof=1)) / s_cnt)
+    # block estimates: K contiguous blocks of segments, each fitted on its own (a included);
+    # their spread also carries model error that varies along the record
+    n_blocks = min(6, s_cnt // 2)
+    blocks = []
+    for kb in range(n_blocks):
+        i0, i1 = kb * s_cnt // n_blocks, (kb + 1) * s_cnt // n_blocks
+        lo_s, hi_s = i0 * seg_len, i1 * seg_len
+        pb = _Problem(
+            ya[lo_s:hi_s],
+            ua[lo_s:hi_s],
+            sig[lo_s:hi_s],
+            dt,
+            seg_len,
+            disturbance_order,
+            True,
+            freqs,
+            t0 + lo_s * dt,
+        )
+        ab = fit_a(pb)
+        _r, th, _res = pb.solve(ab)
+        bb = float(th[0])
+        blocks.append([ab, bb, float(th[m - 1]) / bb, float(th[1]) / bb])
+    tq_s = t_quantile_975(max(s_cnt - 1, 1))
+    cis: list[tuple[float, float]] = []
+    for q, (val, v_s) in enumerate(zip(est, var, strict=True)):
+        hw = tq_s * math.sqrt(max(v_s, 0.0))
+        if n_blocks >= 2 and (q < 3 or disturbance_order < 0):
+            col = np.array([blk[q] for blk in blocks])
+            v_b = float(np.var(col, ddof=1)) / n_blocks
+            hw = max(hw, t_quantile_975(n_blocks - 1) * math.sqrt(v_b))
+        cis.append((val - hw, val + hw))
+    coulomb, offset = est[2], est[3]
+    n_fit = s_cnt * l_len
+    t = t0 + (d + np.arange(n_fit)) * dt
+    return StageFit(
+        stage=name,
+        a=a_hat,
+        a_ci95=cis[0],
+        b=b,
+        b_ci95=cis[1],
+        coulomb=coulomb,
+        coulomb_ci95=cis[2],
+        offset=offset,
+        offset_ci95=cis[3],
+        residual_rms_m=float(math.sqrt(rss_hat / n_fit)),
+        motion_rms_m=float(np.sqrt(np.mean(yp * yp))),
+        samples=n_fit,
+        segments=s_cnt,
+        disturbance_hz=freqs,
+        t=t,
+        y=prob.y.reshape(-1).copy(),
+        y_model=y_model,
+    )
+
+
+def _delay_rms(
+    fit: StageFit,
+    y: FloatArray,
+    u: FloatArray,
+    v: FloatArray | None,
+    dt: float,
+    d: int,
+    segment_s: float,
+    order: int,
+) -> float:
+    """RMS residual [m] of the model ``fit`` (its a, disturbance lines) with the inputs delayed
+    by ``d`` periods (all linear parameters refitted)."""
+    if d:
+        y, u = y[d:], u[:-d]
+        v = None if v is None else v[d:]
+    seg_len = max(8, int(round(segment_s / dt)))
+    sig = _motion_signs(y, v, dt)
+    prob = _Problem(y, u, sig, dt, seg_len, order, True, fit.disturbance_hz, fit.t[0])
+    rss, _theta, r = prob.solve(fit.a)
+    return math.sqrt(rss / r.size)
+
+
+def identify(
+    t: ArrayLikeF,
+    y1: ArrayLikeF,
+    y2: ArrayLikeF,
+    u: ArrayLikeF,
+    *,
+    v1: ArrayLikeF | None = None,
+    v2: ArrayLikeF | None = None,
+    max_delay: int = 4,
+    coarse_segment_s: float = 0.2,
+    fine_segment_s: float = 0.05,
+    coarse_disturbance_order: int = -1,
+    fine_disturbance_order: int = 2,
+    max_b_rel_ci: float = 0.1,
+    windows: dict[str, tuple[float, float]] | None = None,
+) -> DualStageFit:
+    """Identify both stages and the delay from a record (``u`` of shape (N, 2), ``u[k]`` the
+    command computed from the sample at ``t[k]``).
+
+    ``windows`` optionally restricts each stage's fit to ``(t_start, t_end)`` [s] (its own
+    excitation phase). Refuses with :class:`ExcitationError` a record that does not excite a
+    stage, including one that pins its ``b`` only to worse than ``max_b_rel_ci`` (relative
+    half-width of the 95 % interval).
+    """
+    ta = np.asarray(t, dtype=np.float64)
+    ua = np.asarray(u, dtype=np.float64)
+    n = ta.shape[0]
+    if ta.ndim != 1 or n < 3 or ua.shape != (n, 2):
+        raise InputError(f"t (N,) and u (N, 2) expected, got {ta.shape} and {ua.shape}")
+    dts = np.diff(ta)
+    if not np.all(dts > 0.0):
+        raise InputError("t: sample times must be strictly increasing")
+    dt = float(np.median(dts))
+    if float(np.max(np.abs(dts - dt))) > 0.5 * dt:
+        gaps = int(np.sum(np.abs(dts - dt) > 0.5 * dt))
+        raise InputError(
+            f"t: {gaps} sampling gaps or jitter > half a period (dt = {dt:.3g} s): the fit "
+            "needs the samples of one uniform loop (no lost samples)"
+        )
+    arrays: dict[str, tuple[FloatArray, FloatArray, FloatArray | None, float]] = {}
+    segs = {"coarse": coarse_segment_s, "fine": fine_segment_s}
+    orders = {"coarse": coarse_disturbance_order, "fine": fine_disturbance_order}
+    for name, y, col, v in (("coarse", y1, 0, v1), ("fine", y2, 1, v2)):
+        ya = np.asarray(y, dtype=np.float64)
+        uc = ua[:, col]
+        va = None if v is None else np.asarray(v, dtype=np.float64)
+        t_start = float(ta[0])
+        if windows and name in windows:
+            lo, hi = windows[name]
+            sel = (ta >= lo) & (ta < hi)
+            ya, uc = ya[sel], uc[sel]
+            va = None if va is None else va[sel]
+            t_start = float(ta[sel][0]) if sel.any() else t_start
+        arrays[name] = (ya, uc, va, t_start)
+    def full(name: str, d: int) -> StageFit:
+        ya, uc, va, t_start = arrays[name]
+        return fit_stage(
+            name,
+            ya,
+            uc,
+            dt,
+            v=va,
+            delay_periods=d,
+            segment_s=segs[name],
+            disturbance_order=orders[name],
+            t0=t_start,
+        )
+
+    fits0 = {name: full(name, 0) for name in ("coarse", "fine")}
+    score: dict[int, float] = {}
+    rms: dict[int, float] = {}
+    for d in range(max_delay + 1):  # the delay: the smallest residual at the d = 0 model
+        per = []
+        for name in ("coarse", "fine"):
+            ya, uc, va, _t = arrays[name]
+            per.append(_delay_rms(fits0[name], ya, uc, va, dt, d, segs[name], orders[name]))
+        score[d] = sum(math.log(x + 1e-300) for x in per)
+        rms[d] = 0.5 * sum(per)
+    best = min(score, key=lambda k: score[k])
+    results = {0: (fits0["coarse"], fits0["fine"])}
+    if best != 0:
+        results[best] = (full("coarse", best), full("fine", best))
+    coarse, fine = results[best]
+    for f in (coarse, fine):
+        if f.b_rel_ci > max_b_rel_ci:
+            raise ExcitationError(
+                f"{f.stage} stage: the record pins b only to +-{100 * f.b_rel_ci:.1f} % "
+                f"(b = {f.b:.4g} m/s^2, 95 % interval [{f.b_ci95[0]:.4g}, {f.b_ci95[1]:.4g}]); "
+                f"expected +-{100 * max_b_rel_ci:.0f} % or better: excite the stage longer or "
+                "with larger moves (`dualstage identify --run`)"
+            )
+    return DualStageFit(
+        coarse=coarse,
+        fine=fine,
+        delay_periods=best,
+        control_rate_hz=1.0 / dt,
+        residual_by_delay=rms,
+    )
+
+
+def identify_run(run: Any, **kwargs: Any) -> DualStageFit:
+    """:func:`identify` on a :class:`~.metrics.RunData` (a bag's or a simulation's record)."""
+    return identify(run.t, run.y1, run.y2, run.u, **kwargs)
