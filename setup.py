@@ -31,6 +31,7 @@ setup(
             "bag_recorder = dualstage_ros.nodes.bag_recorder:main",
             "bag_player = dualstage_ros.nodes.bag_player:main",
             "dualstage_composed = dualstage_ros.nodes.composed:main",
+            "excitation = dualstage_ros.nodes.excitation:main",
         ],
         "dualstage_ros.drivers": [
             "sim = dualstage_ros.drivers.sim:SimulatedStage",

@@ -20,6 +20,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "run": ("run", "run the nodes over ROS 2 (lockstep/realtime, composed), record a bag, report"),
     "bag": ("bag", "MCAP bag tools: info, play, recover"),
     "report": ("report", "metrics and plots from a bag"),
+    "identify": ("identify", "identify a, b, friction and delay of both stages (bag or --run)"),
+    "tune": ("tune", "gains for a model, a rate and a delay: write a complete config file"),
 }
 
 

@@ -151,6 +151,10 @@ class StageExcitation:
         self.status = ExcitationStatus.RUNNING
         self.reason = ""
 
+    def elapsed(self, t: float) -> float:
+        """Experiment time [s] of the sample time ``t`` (0 before the first step)."""
+        return 0.0 if self._t0 is None else t - self._t0
+
     def phase(self, t: float) -> str:
         """``"hold"``, ``"coarse"``, ``"fine"`` or ``"done"`` at time ``t`` [s] of the experiment."""
         c = self.config

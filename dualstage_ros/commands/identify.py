@@ -1,0 +1,250 @@
+"""``dualstage identify``: the stages' models from an excitation run or from any recorded bag.
+
+Examples::
+
+    dualstage identify --run                      # excite the simulated stage (lockstep), fit
+    dualstage identify --run --config hw.yaml --mode realtime --out /tmp/id   # a driver
+    dualstage identify runs/20260101-120000/bag   # fit a recorded bag (a run's, ros2 bag record)
+    dualstage identify BAG --json                 # {"coarse": {"a", "a_ci95", "b", ...}, ...}
+
+``--run`` starts the stage node of the configuration (``stage_simulator`` with its driver), the
+``excitation`` node (coarse staircase with the fine held, then the fine with the coarse held;
+bounded amplitudes and input, abort on leaving a window) and the bag recorder with the
+launcher's machinery (``dualstage run``: isolated domain, lifecycle, logs), then fits the bag.
+The fit (:mod:`dualstage_ros.core.identify`) reports a, b, Coulomb friction and offset of each
+stage with 95 % intervals, the residual and the measured state -> command delay; it writes
+``identify.json`` and ``identify_fit.png`` (measured vs model response) to ``--out``. A bag that
+does not excite a stage enough is refused with the reason (exit status 2).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from ..core.errors import ConfigurationError, DualStageError, InputError
+
+__all__ = ["register", "run"]
+
+EXCITATION = "excitation"
+
+
+def register(subparsers: Any) -> None:
+    """Add the ``identify`` parser (called by ``dualstage_ros.cli``)."""
+    p = subparsers.add_parser(
+        "identify",
+        help="identify a, b (with 95 % intervals), friction and delay of both stages",
+        description="Fit y'' + a y' = b (u + psi) per stage (Coulomb friction, offset, exact ZOH) "
+        "to a recorded bag, or run a safe excitation experiment first (--run).",
+    )
+    p.add_argument("bag", nargs="?", help="bag directory or .mcap to fit (omit with --run)")
+    p.add_argument("--run", action="store_true", help="run the excitation experiment, then fit")
+    p.add_argument("--config", metavar="FILE", help="parameter YAML (default: the package's)")
+    p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
+    p.add_argument("--out", metavar="DIR", help="output directory (default runs/identify-<time>)")
+    p.add_argument("--json", action="store_true", help="print one JSON object (SI units)")
+    p.add_argument("--domain-id", metavar="N", type=int, help="ROS_DOMAIN_ID (default: free)")
+    p.add_argument("--timeout", metavar="S", type=float, default=0.0, help="wall limit [s]")
+    p.add_argument(
+        "--max-delay", metavar="N", type=int, default=4, help="largest delay tried [periods]"
+    )
+    p.add_argument(
+        "--coarse-amplitude",
+        metavar="M",
+        type=float,
+        help="half-range of the coarse staircase [m] (default 3e-3)",
+    )
+    p.add_argument(
+        "--fine-fraction",
+        metavar="F",
+        type=float,
+        help="half-range of the fine staircase as a fraction of the stroke (default 0.3)",
+    )
+    p.add_argument("--seed", metavar="N", type=int, help="seed of the staircase (default 1)")
+    p.add_argument("--quiet", action="store_true", help="no progress output")
+    p.set_defaults(func=run)
+
+
+def excitation_config(cfg: Any, args: argparse.Namespace) -> Any:
+    """The experiment of ``--run``: defaults, the stage's stroke, the options."""
+    from ..core.excitation import ExcitationConfig
+
+    changes: dict[str, Any] = {"fine_stroke_m": float(cfg.plant.fine_stroke_m)}
+    if args.coarse_amplitude is not None:
+        changes["coarse_amplitude_m"] = float(args.coarse_amplitude)
+    if args.fine_fraction is not None:
+        changes["fine_stroke_fraction"] = float(args.fine_fraction)
+    if args.seed is not None:
+        changes["seed"] = int(args.seed)
+    return ExcitationConfig(**changes)
+
+
+def _windows(exc: Any, t0: float) -> dict[str, tuple[float, float]]:
+    c = exc.settle_s
+    return {
+        "coarse": (t0 + c, t0 + c + exc.coarse_s),
+        "fine": (t0 + 2 * c + exc.coarse_s, t0 + exc.duration_s),
+    }
+
+
+def fit_bag(
+    bag: Path, max_delay: int, exc: Any | None = None
+) -> tuple[Any, Any, dict[str, tuple[float, float]] | None]:
+    """Load ``bag`` and fit it; with the experiment ``exc``, each stage on its own phase."""
+    from ..bag import load_run
+    from ..core.identify import identify_run
+
+    data = load_run(bag)
+    windows = _windows(exc, float(data.t[0])) if exc is not None else None
+    return identify_run(data, max_delay=max_delay, windows=windows), data, windows
+
+
+def plot_fit(fit: Any, path: Path, title: str) -> Path:
+    """Measured vs model position of each stage and the residual (PNG)."""
+    import matplotlib.pyplot as plt
+
+    from ..plots import save
+
+    fig, axes = plt.subplots(2, 2, figsize=(11, 6.5), sharex="col")
+    for col, f in enumerate((fit.coarse, fit.fine)):
+        scale, unit = (1e3, "mm") if f.stage == "coarse" else (1e6, "um")
+        ax = axes[0][col]
+        ax.plot(f.t, f.y * scale, color="black", lw=1.0, label="measured")
+        ax.plot(f.t, f.y_model * scale, color="tab:blue", lw=0.8, ls="--", label="model")
+        ax.set_ylabel(f"y ({f.stage}) [{unit}]")
+        ax.set_title(
+            f"{f.stage}: a = {f.a:.3g} [{f.a_ci95[0]:.3g}, {f.a_ci95[1]:.3g}] 1/s, "
+            f"b = {f.b:.4g} [{f.b_ci95[0]:.4g}, {f.b_ci95[1]:.4g}] m/s^2",
+            fontsize=9,
+        )
+        ax.legend(loc="best", fontsize=8)
+        ax.grid(True, alpha=0.3)
+        ax = axes[1][col]
+        ax.plot(f.t, (f.y - f.y_model) * 1e6, color="tab:red", lw=0.7)
+        ax.set_ylabel("residual [um]")
+        ax.set_xlabel("t [s]")
+        ax.set_title(f"RMS residual {f.residual_rms_m * 1e6:.3g} um", fontsize=9)
+        ax.grid(True, alpha=0.3)
+    fig.suptitle(title)
+    fig.tight_layout()
+    return save(fig, path)
+
+
+def format_fit(fit: Any) -> str:
+    """Human-readable summary."""
+    lines = [f"{'':8s}{'a [1/s]':>30s}{'b [m/s^2]':>32s}{'Coulomb':>24s}{'residual':>12s}"]
+    for f in (fit.coarse, fit.fine):
+        lines.append(
+            f"{f.stage:8s}{f.a:10.4g} [{f.a_ci95[0]:8.4g}, {f.a_ci95[1]:8.4g}]"
+            f"{f.b:12.5g} [{f.b_ci95[0]:8.5g}, {f.b_ci95[1]:8.5g}]"
+            f"{f.coulomb:9.3g} [{f.coulomb_ci95[0]:.3g}, {f.coulomb_ci95[1]:.3g}]"
+            f"{f.residual_rms_m * 1e6:9.3g} um"
+        )
+    lines.append(
+        f"delay: {fit.delay_periods} period(s) = {fit.delay_s * 1e3:.3g} ms at "
+        f"{fit.control_rate_hz:.6g} Hz (state -> applied command; smallest residual of 0..N)"
+    )
+    lines.append("intervals: 95 %; a includes any viscous friction (indistinguishable from it)")
+    return "\n".join(lines)
+
+
+def _run_experiment(args: argparse.Namespace, out: Path) -> tuple[Path, Any, float]:
+    """Start recorder + excitation + stage, run the experiment; returns (bag, exc, wall s)."""
+    from ..config import dump_yaml, load_sim_config
+    from ..launcher import python_module_argv
+    from .run import RECORDER, STAGE, RunPlan, _node_params, execute, run_yaml
+
+    cfg = load_sim_config(args.config)
+    exc = excitation_config(cfg, args)
+    bag_dir = out / "bag"
+    if bag_dir.exists():
+        raise ConfigurationError(f"bag directory {bag_dir} exists already: choose another --out")
+    params_file = out / "run.yaml"
+    config_file = out / "config.yaml"
+    ready_file = out / "logs" / f"{RECORDER}.ready"
+    ros_args = ["--ros-args", "--params-file", str(params_file)]
+    children = {
+        RECORDER: python_module_argv(f"dualstage_ros.nodes.{RECORDER}", *ros_args),
+        EXCITATION: python_module_argv(f"dualstage_ros.nodes.{EXCITATION}", *ros_args),
+        STAGE: python_module_argv(f"dualstage_ros.nodes.{STAGE}", *ros_args),
+    }
+    duration = exc.duration_s
+    plan = RunPlan(
+        cfg=dataclasses.replace(cfg, duration_s=duration),
+        mode=args.mode,
+        compose=False,
+        duration_s=duration,
+        move_starts_s=(),
+        out_dir=out,
+        bag_dir=bag_dir,
+        params_file=params_file,
+        config_file=config_file,
+        ready_file=ready_file,
+        children=children,
+    )
+    out.mkdir(parents=True, exist_ok=True)
+    ready_file.unlink(missing_ok=True)
+    config_file.write_text(dump_yaml(plan.cfg))
+    node_params = _node_params(args.mode, duration, bag_dir, ready_file, config_file)
+    node_params[EXCITATION] = {
+        "use_sim_time": False,
+        "excitation": dataclasses.asdict(exc),
+    }
+    params_file.write_text(run_yaml(plan.cfg, node_params))
+    t0 = time.monotonic()
+    execute(plan, args.domain_id, args.timeout, args.quiet or args.json)
+    return bag_dir, exc, time.monotonic() - t0
+
+
+def run(args: argparse.Namespace) -> int:
+    """Entry point of ``dualstage identify``."""
+    from ..launcher import Terminated, handle_termination_signals
+
+    if args.run == (args.bag is not None):
+        raise ConfigurationError("dualstage identify: give either a BAG to fit or --run")
+    if not 0 <= args.max_delay <= 50:
+        raise ConfigurationError(f"--max-delay = {args.max_delay}: expected an integer in [0, 50]")
+    out = Path(args.out) if args.out else Path("runs") / time.strftime("identify-%Y%m%d-%H%M%S")
+    out = out.resolve()
+    exc = None
+    wall = None
+    if args.run:
+        try:
+            with handle_termination_signals():
+                bag, exc, wall = _run_experiment(args, out)
+        except (KeyboardInterrupt, Terminated):
+            print("dualstage identify: interrupted; every process stopped", file=sys.stderr)
+            return 130
+        except DualStageError as exc_err:
+            if isinstance(exc_err, ConfigurationError | InputError):
+                raise
+            print(f"dualstage identify: error: {exc_err}", file=sys.stderr)
+            print(f"dualstage identify: logs in {out / 'logs'}", file=sys.stderr)
+            return 1
+    else:
+        bag = Path(args.bag)
+        if not bag.exists():
+            raise InputError(f"bag {str(bag)!r}: no such file or directory")
+    fit, _data, windows = fit_bag(bag, args.max_delay, exc)
+    result: dict[str, Any] = fit.to_dict()
+    result["bag"] = str(bag)
+    if windows is not None:
+        result["windows_s"] = {k: list(v) for k, v in windows.items()}
+    if wall is not None:
+        result["experiment_wall_s"] = wall
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "identify.json").write_text(json.dumps(result, indent=2) + "\n")
+    plot_fit(fit, out / "identify_fit.png", f"dualstage identify: {bag}")
+    if args.json:
+        print(json.dumps(result, allow_nan=False))
+    else:
+        print(format_fit(fit))
+        print(f"  output: {out} (identify.json, identify_fit.png)")
+        print(f"  next: dualstage tune --from-identify {out / 'identify.json'} --rate HZ")
+    sys.stdout.flush()
+    return 0
