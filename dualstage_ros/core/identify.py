@@ -201,7 +201,9 @@ class _Problem:
         n = s * seg_len
         self.dt = dt
         self.y = y[:n].reshape(s, seg_len)
-        mov = (sig[:n] != 0.0).astype(np.float64).reshape(s, seg_len)
+        mov = sig[1, :n].reshape(s, seg_len)
+        events = sig[2]
+        sig = sig[0]
         self.mov = mov
         tl = (np.arange(seg_len) - 0.5 * seg_len) * dt
         cols_w: list[FloatArray] = []
@@ -220,7 +222,20 @@ class _Problem:
             cols_w.append(mov * np.cos(2.0 * math.pi * f * tk))
         if coulomb:
             cols_w.append(-sig[:n].reshape(s, seg_len))
-        self.w = np.stack(cols_w, axis=2)  # (S, L, m)
+        self.i_offset = 1 if disturbance_order < 0 else -1
+        self.i_coulomb = len(cols_w) - nuis - 1
+        # an unknown input impulse at every reversal / stop / start: where inside the interval
+        # the friction switches is known only roughly, and its error would otherwise persist
+        # as a velocity error to the segment's end
+        ev = np.flatnonzero(events[:n])
+        ev = ev[ev % seg_len != seg_len - 1]  # the last interval has no effect in its segment
+        self.n_events = int(ev.size)
+        w = np.stack(cols_w, axis=2)  # (S, L, m0)
+        if ev.size:
+            imp = np.zeros((s, seg_len, ev.size))
+            imp[ev // seg_len, ev % seg_len, np.arange(ev.size)] = 1.0
+            w = np.concatenate([w, imp], axis=2)
+        self.w = w  # (S, L, m)
         self.v0 = np.zeros(self.w.shape[2])
         self.v0[0] = 1.0
 
@@ -310,23 +325,38 @@ def _a_grid(dt: float, seg_s: float) -> FloatArray:
 
 
 def _motion_signs(y: FloatArray, v: FloatArray | None, dt: float) -> FloatArray:
-    """``sgn(y')`` over each interval ``[t_k, t_k+1)``; 0 at rest (within the resolution)."""
+    """Friction sign per interval ``[t_k, t_k+1)``: (3, N) array of ``sigma_k`` (mean
+    ``sgn(y')`` over the interval: fractional at a reversal), ``moving_k`` (0 = at rest) and
+    ``event_k`` (1 = the motion reverses, stops or starts inside the interval).
+
+    Velocities at the samples: the measured ones, else central differences of the positions.
+    A sample is at rest when ``|v| <= 1.5 q / dt`` (``q`` the position step); an interval whose
+    two samples have opposite signs reverses at ``tau = |v_k| / (|v_k| + |v_k+1|)`` (linear).
+    """
     n = y.shape[0]
-    if v is not None:
-        vm = np.empty(n)
-        vm[:-1] = 0.5 * (v[:-1] + v[1:])
-        vm[-1] = v[-1]
-        thr = 1e-6 * max(float(np.max(np.abs(v))), 1e-300)
-        return np.where(np.abs(vm) > thr, np.sign(vm), 0.0)
-    d = np.diff(y)
-    nz = np.abs(d[d != 0.0])
-    q = float(np.min(nz)) if nz.size else 0.0
-    m = max(1, int(round(4.0e-4 / dt)))
-    pad = np.concatenate([np.full(m, y[0]), y, np.full(m, y[-1])])
-    span = pad[2 * m :] - pad[: -2 * m]  # y_{k+m} - y_{k-m}
-    sig = np.empty(n)
-    sig[:] = span[:n]
-    return np.where(np.abs(sig) > 3.0 * q, np.sign(sig), 0.0)
+    if v is None:
+        vs = np.empty(n)
+        vs[1:-1] = (y[2:] - y[:-2]) / (2.0 * dt)
+        vs[0] = (y[1] - y[0]) / dt
+        vs[-1] = (y[-1] - y[-2]) / dt
+        d = np.diff(y)
+        nz = np.abs(d[d != 0.0])
+        q = float(np.min(nz)) if nz.size else 0.0
+        thr = 0.75 * q / dt
+    else:
+        vs = np.asarray(v, dtype=np.float64)
+        thr = 1e-9 * max(float(np.max(np.abs(vs))), 1e-300)
+    sk = np.where(np.abs(vs) > thr, np.sign(vs), 0.0)
+    s0, s1 = sk, np.concatenate([sk[1:], sk[-1:]])
+    v0, v1 = np.abs(vs), np.abs(np.concatenate([vs[1:], vs[-1:]]))
+    sig = np.where(s0 != 0.0, s0, s1)  # moving, starting or stopping
+    rev = (s0 * s1) < 0.0
+    tau = np.where(rev, v0 / np.maximum(v0 + v1, 1e-300), 1.0)
+    sig = np.where(rev, s0 * tau + s1 * (1.0 - tau), sig)
+    mov = ((s0 != 0.0) | (s1 != 0.0)).astype(np.float64)
+    event = (s0 != s1).astype(np.float64)  # reversal, stop or start inside the interval
+    out: FloatArray = np.stack([sig, mov, event])
+    return out
 
 
 def _stage_checks(name: str, y: FloatArray, u: FloatArray, seg_len: int, min_segments: int) -> None:
@@ -394,42 +424,69 @@ def fit_stage(
     seg_len = max(8, int(round(segment_s / dt)))
     _stage_checks(name, ya, ua, seg_len, min_segments)
     sig = _motion_signs(ya, va, dt)
-    if float(np.mean(np.abs(sig))) < 0.2:
+    if float(np.mean(sig[2])) > 0.1:
         raise ExcitationError(
-            f"{name} stage: it is at rest in {100 * (1 - float(np.mean(np.abs(sig)))):.0f} % of "
+            f"{name} stage: the direction of motion changes in {100 * float(np.mean(sig[2])):.0f}"
+            " % of the samples (expected < 10 %): position noise? give measured velocities or "
+            "excite with larger moves"
+        )
+    if float(np.mean(sig[1])) < 0.2:
+        raise ExcitationError(
+            f"{name} stage: it is at rest in {100 * (1 - float(np.mean(sig[1]))):.0f} % of "
             "the samples (expected moving in >= 20 %): not excited"
         )
     grid = _a_grid(dt, seg_len * dt)
 
-    def fit_a(pr: _Problem) -> float:
+    def fit_a(pr: _Problem, near: tuple[float, float] | None = None) -> float:
+        if near is not None:  # a local search about a known estimate
+            return _golden(lambda a: pr.solve(a)[0], near[0], near[1], 16)
         rss = [pr.solve(float(a))[0] for a in grid]
         i = int(np.argmin(rss))
         lo = float(grid[max(i - 1, 0)])
         hi = float(grid[min(i + 1, len(grid) - 1)])
         return _golden(lambda a: pr.solve(a)[0], lo, hi, 24) if hi > lo else float(grid[i])
 
-    def problem(freqs: tuple[float, ...]) -> _Problem:
-        return _Problem(ya, ua, sig, dt, seg_len, disturbance_order, True, freqs, t0)
+    def problem(freqs: tuple[float, ...], events: bool = True) -> _Problem:
+        mot = sig if events else np.stack([sig[0], sig[1], np.zeros_like(sig[2])])
+        return _Problem(ya, ua, mot, dt, seg_len, disturbance_order, True, freqs, t0)
 
-    prob = problem(())
+    # periodic disturbances: found on the model without friction-event impulses (these would
+    # absorb part of the line), the strongest first, kept if it halves the residual
+    prob = problem((), events=False)
     a_hat = fit_a(prob)
     freqs: tuple[float, ...] = ()
-    for _ in range(harmonics):  # periodic disturbances: add the strongest, keep if it helps
+    for _ in range(harmonics):
         rss0, _theta0, r0 = prob.solve(a_hat)
         f0 = _peak_frequency(r0, dt)
         if f0 is None:
             break
         df = 1.0 / (seg_len * dt)
-        f_grid = np.linspace(max(0.5 * df, f0 - df), f0 + df, 13)
-        rss_f = [problem((*freqs, float(f))).solve(a_hat)[0] for f in f_grid]
+        # the RSS lobe of a line is ~1 / record wide: a grid 2x finer, over +-df / 2
+        step = 0.5 / (ya.shape[0] * dt)
+        n_f = int(min(81, max(9, df / step)))
+        f_grid = np.linspace(max(0.5 * df, f0 - 0.5 * df), f0 + 0.5 * df, n_f)
+        rss_f = [problem((*freqs, float(f)), False).solve(a_hat)[0] for f in f_grid]
         j = int(np.argmin(rss_f))
-        f_lo, f_hi = float(f_grid[max(j - 1, 0)]), float(f_grid[min(j + 1, 12)])
-        f_best = _golden(lambda f: problem((*freqs, f)).solve(a_hat)[0], f_lo, f_hi, 16)
-        cand = problem((*freqs, f_best))
+        f_lo, f_hi = float(f_grid[max(j - 1, 0)]), float(f_grid[min(j + 1, n_f - 1)])
+        f_best = _golden(lambda f: problem((*freqs, f), False).solve(a_hat)[0], f_lo, f_hi, 16)
+        cand = problem((*freqs, f_best), False)
         a_c = fit_a(cand)
         if cand.solve(a_c)[0] > 0.5 * rss0:
             break
         freqs, prob, a_hat = (*freqs, f_best), cand, a_c
+    prob = problem(freqs)
+    if freqs:  # refine the lines with the final model
+        span = 0.5 / (ya.shape[0] * dt)
+        for i_f in range(len(freqs)):
+
+            def rss_at(f: float, i_f: int = i_f) -> float:
+                fr = (*freqs[:i_f], f, *freqs[i_f + 1 :])
+                return problem(fr).solve(a_hat)[0]
+
+            f_new = _golden(rss_at, freqs[i_f] - span, freqs[i_f] + span, 12)
+            freqs = (*freqs[:i_f], f_new, *freqs[i_f + 1 :])
+        prob = problem(freqs)
+    a_hat = fit_a(prob, (0.5 * a_hat - 1.0, 2.0 * a_hat + 1.0) if a_hat > 0 else None)
     rss_hat, theta, r = prob.solve(a_hat)
     xp, yp = prob.design(a_hat)
     da = 1e-4 * max(1.0, abs(a_hat))
@@ -471,11 +528,12 @@ def fit_stage(
     rest = prob.y - x[:, :, kz:] @ theta
     gam = np.stack([np.linalg.lstsq(z[i], rest[i], rcond=None)[0] for i in range(s_cnt)])
     y_model = (x[:, :, kz:] @ theta + np.einsum("slk,sk->sl", z, gam)).reshape(-1)
-    est = [a_hat, b, float(theta[m - 1]) / b]
-    var = [float(cov[0, 0]), float(cov[1, 1]), ratio_var(m - 1)]
+    ic, io = prob.i_coulomb, prob.i_offset
+    est = [a_hat, b, float(theta[ic]) / b]
+    var = [float(cov[0, 0]), float(cov[1, 1]), ratio_var(ic)]
     if disturbance_order < 0:
-        est.append(float(theta[1]) / b)
-        var.append(ratio_var(1))
+        est.append(float(theta[io]) / b)
+        var.append(ratio_var(io))
     else:
         seg_c = gam[:, 2] / b
         est.append(float(np.mean(seg_c)))
@@ -483,6 +541,8 @@ def fit_stage(
     # block estimates: K contiguous blocks of segments, each fitted on its own (a included);
     # their spread also carries model error that varies along the record
     n_blocks = min(6, s_cnt // 2)
+    span_a = max(8.0 * math.sqrt(max(var[0], 0.0)), 0.3 * abs(a_hat) + 0.5)
+    near_a = (a_hat - span_a, a_hat + span_a)
     blocks = []
     for kb in range(n_blocks):
         i0, i1 = kb * s_cnt // n_blocks, (kb + 1) * s_cnt // n_blocks
@@ -490,7 +550,7 @@ def fit_stage(
         pb = _Problem(
             ya[lo_s:hi_s],
             ua[lo_s:hi_s],
-            sig[lo_s:hi_s],
+            sig[:, lo_s:hi_s],
             dt,
             seg_len,
             disturbance_order,
@@ -498,10 +558,10 @@ def fit_stage(
             freqs,
             t0 + lo_s * dt,
         )
-        ab = fit_a(pb)
+        ab = fit_a(pb, near_a)
         _r, th, _res = pb.solve(ab)
         bb = float(th[0])
-        blocks.append([ab, bb, float(th[m - 1]) / bb, float(th[1]) / bb])
+        blocks.append([ab, bb, float(th[pb.i_coulomb]) / bb, float(th[max(pb.i_offset, 0)]) / bb])
     tq_s = t_quantile_975(max(s_cnt - 1, 1))
     cis: list[tuple[float, float]] = []
     for q, (val, v_s) in enumerate(zip(est, var, strict=True)):
