@@ -1,18 +1,30 @@
 # dualstage_ros: the one configuration of the nodes (ros2 run ... --ros-args --params-file) and
 # of the offline simulator (dualstage simulate --config). SI units; inputs u normalized to [-1, 1].
-# Values: the paper (section 6): a1 = 2.146 1/s, b1 = 10.93 m/s^2 (coarse), a2 = 2.695 1/s,
-# b2 = 40.97 m/s^2 (fine), lambda1 = P1 = 100 rad/s, lambda = P = 500 rad/s, a 5 mm move.
-# Choices not in the paper (evidence in docs/simulation.md):
+# Model: the paper (section 6): a1 = 2.146 1/s, b1 = 10.93 m/s^2 (coarse), a2 = 2.695 1/s,
+# b2 = 40.97 m/s^2 (fine), a 5 mm move. The controller gains are the output of
+# `dualstage tune --model <the paper's model> --rate 5000` (core/tune.py; reasons below): the
+# paper's lambda1 = P1 = 100 rad/s, lambda = P = 500 rad/s, a 300 Hz observer corner and the null
+# motion at the end-point bandwidth. Choices not in the paper (evidence in docs/simulation.md):
 #   control_rate_hz = 5000: lambda*dt = 0.1 rad/sample (the discrete bound is lambda*dt < 1);
-#     the 5 mm move tracks within ~2 um without input saturation (1 kHz: ~25 um, 15 % saturated).
+#     the 5 mm move tracks within ~1.5 um without input saturation (1 kHz: ~25 um, 15 % saturated).
 #   observer.q_cutoff_hz = 300: Q(s) corner ~4x the end-point bandwidth (80 Hz), so the observer
-#     follows the 10-15 Hz disturbances (100 Hz: max |e| 4.6 um, 300 Hz: 2.0 um); the closed loop
-#     stays stable down to 1 kHz with the b +-30 % check (spectral radius 0.94).
+#     follows the 10-15 Hz disturbances (100 Hz: max |e| 4.6 um, 300 Hz: 2.0 um).
+#   null motion kp = 2.78e4 1/m, kd = 92.7 s/m: Fig 6 -- peak fine stroke 0.38 vs 2.00 um without
+#     null motion (0.19 x), max |e| 1.45 vs 1.64 um, RMS e 0.48 vs 0.42 um.
 #   alpha = 0.9: the reference leaves the feedback 10 % of the input (ERRATA.md).
 #   Everything else: the core defaults (perturbation set: docs/plant.md).
+# tune:
+#   tuned by `dualstage tune` for 5000 Hz (dt = 0.0002 s), input delay 0 period(s), model coarse a = 2.146 1/s, b = 10.93 m/s^2; fine a = 2.695 1/s, b = 40.97 m/s^2
+#   robustness: stability checked at b_j x (1 +- 0.3) (both stages, all corners, measured and estimated velocity, with the delay); largest stable lambda_end = P there: lambda_max = 1894 rad/s
+#   lambda_end = p_end = 500 rad/s = min(500 asked, lambda_max / margin 2 = 946.9): set by the bandwidth asked for; lambda_end*dt = 0.1 rad/sample
+#   lambda_coarse = p_coarse = lambda_end / 5 = 100 rad/s (the paper's ratio)
+#   observer.q_cutoff_hz = 300 Hz (0.6 lambda_end: Q corner ~4x the end-point bandwidth, follows 10-15 Hz disturbances)
+#   null motion: double root of the coarse-error dynamics at 500 rad/s (c = b1 b2/(b1+b2) = 8.628 m/s^2): kp = (w^2 - lambda1 P1)/c = 2.782e+04 1/m, kd = (2 w - lambda1 - P1)/c = 92.72 s/m
+#   worst spectral radius of these gains (b +-30 %, delay 0): 0.9366
 # Every line: description; allowed range [unit]. Node-only parameters (mode, real_time_factor, ...)
 # are declared by the nodes; the `dualstage` key holds offline-only run options.
-# Regenerate after a change of the core defaults: python -m dualstage_ros.config --write
+# Regenerate after a change of the core defaults or of core/tune.py:
+#   python -m dualstage_ros.config --write
 
 /**:
   ros__parameters:
@@ -49,8 +61,8 @@ pcsmc_controller:
       q_order: 1  # number of cascaded first-order sections of Q(s); 0 = none; an integer in [0, 4]
     null_motion:
       enabled: true  # add the dynamically consistent null motion u_n (eq 29); true or false
-      kp: 3500.0  # null-motion stiffness on the fine position; a finite value in [0, 1e+09] [1/m]
-      kd: 23.0  # null-motion damping on the fine velocity; a finite value in [0, 1e+07] [s/m]
+      kp: 27820.0  # null-motion stiffness on the fine position; a finite value in [0, 1e+09] [1/m]
+      kd: 92.72  # null-motion damping on the fine velocity; a finite value in [0, 1e+07] [s/m]
       y2_ref_m: 0.0  # neutral position of the fine stage (relative to the carriage); a finite value in [-1, 1] [m]
 
 stage_simulator:

@@ -394,41 +394,59 @@ def _check_finite(tree: Any, path: str = "") -> None:
         raise ConfigurationError(f"{path} = {tree!r}: expected a finite value to write YAML")
 
 
-#: values of config/dualstage.yaml that are not the core defaults (evidence: docs/simulation.md)
-PACKAGE_OVERRIDES: dict[str, dict[str, Any]] = {
-    "controller": {"observer.q_cutoff_hz": 300.0},
-}
+#: values of config/dualstage.yaml that are not the core defaults nor tune's output
+PACKAGE_OVERRIDES: dict[str, dict[str, Any]] = {}
 
 PACKAGE_HEADER = """\
 dualstage_ros: the one configuration of the nodes (ros2 run ... --ros-args --params-file) and
 of the offline simulator (dualstage simulate --config). SI units; inputs u normalized to [-1, 1].
-Values: the paper (section 6): a1 = 2.146 1/s, b1 = 10.93 m/s^2 (coarse), a2 = 2.695 1/s,
-b2 = 40.97 m/s^2 (fine), lambda1 = P1 = 100 rad/s, lambda = P = 500 rad/s, a 5 mm move.
-Choices not in the paper (evidence in docs/simulation.md):
+Model: the paper (section 6): a1 = 2.146 1/s, b1 = 10.93 m/s^2 (coarse), a2 = 2.695 1/s,
+b2 = 40.97 m/s^2 (fine), a 5 mm move. The controller gains are the output of
+`dualstage tune --model <the paper's model> --rate 5000` (core/tune.py; reasons below): the
+paper's lambda1 = P1 = 100 rad/s, lambda = P = 500 rad/s, a 300 Hz observer corner and the null
+motion at the end-point bandwidth. Choices not in the paper (evidence in docs/simulation.md):
   control_rate_hz = 5000: lambda*dt = 0.1 rad/sample (the discrete bound is lambda*dt < 1);
-    the 5 mm move tracks within ~2 um without input saturation (1 kHz: ~25 um, 15 % saturated).
+    the 5 mm move tracks within ~1.5 um without input saturation (1 kHz: ~25 um, 15 % saturated).
   observer.q_cutoff_hz = 300: Q(s) corner ~4x the end-point bandwidth (80 Hz), so the observer
-    follows the 10-15 Hz disturbances (100 Hz: max |e| 4.6 um, 300 Hz: 2.0 um); the closed loop
-    stays stable down to 1 kHz with the b +-30 % check (spectral radius 0.94).
+    follows the 10-15 Hz disturbances (100 Hz: max |e| 4.6 um, 300 Hz: 2.0 um).
+  null motion kp = 2.78e4 1/m, kd = 92.7 s/m: Fig 6 -- peak fine stroke 0.38 vs 2.00 um without
+    null motion (0.19 x), max |e| 1.45 vs 1.64 um, RMS e 0.48 vs 0.42 um.
   alpha = 0.9: the reference leaves the feedback 10 % of the input (ERRATA.md).
   Everything else: the core defaults (perturbation set: docs/plant.md).
+tune:"""
+
+PACKAGE_FOOTER = """\
 Every line: description; allowed range [unit]. Node-only parameters (mode, real_time_factor, ...)
 are declared by the nodes; the `dualstage` key holds offline-only run options.
-Regenerate after a change of the core defaults: python -m dualstage_ros.config --write"""
+Regenerate after a change of the core defaults or of core/tune.py:
+  python -m dualstage_ros.config --write"""
 
 
-def package_yaml() -> str:
-    """The text of ``config/dualstage.yaml``: the core defaults + :data:`PACKAGE_OVERRIDES`."""
+def package_config() -> Any:
+    """The package configuration (a SimConfig) and tune's reasons: ``core.tune.tune`` for the
+    paper's model at 5 kHz (no delay) on the core defaults + :data:`PACKAGE_OVERRIDES`."""
     import dataclasses
 
+    from .core.model import DualStageModel
     from .core.simulate import SimConfig
     from .core.spec import replace_flat
+    from .core.tune import tune
 
     cfg = SimConfig()
     changes = {
         fld: replace_flat(getattr(cfg, fld), values) for fld, values in PACKAGE_OVERRIDES.items()
     }
-    return dump_yaml(dataclasses.replace(cfg, **changes), header=PACKAGE_HEADER)
+    base = dataclasses.replace(cfg, **changes)
+    result = tune(DualStageModel(), 5000.0, delay_periods=0, base=base)
+    return result
+
+
+def package_yaml() -> str:
+    """The text of ``config/dualstage.yaml`` (:func:`package_config` with its reasons)."""
+    result = package_config()
+    reasons = "\n".join(f"  {r}" for r in result.reasons)
+    header = f"{PACKAGE_HEADER}\n{reasons}\n{PACKAGE_FOOTER}"
+    return dump_yaml(result.config, header=header)
 
 
 def main(argv: list[str] | None = None) -> int:

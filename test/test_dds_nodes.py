@@ -152,6 +152,9 @@ pcsmc_controller:
     p_coarse: 50.0
     observer:
       q_cutoff_hz: 30.0
+    null_motion:
+      kp: 3500.0
+      kd: 23.0
 """
 #: realtime at 500 Hz vs the lockstep run of the same configuration (documented in docs/nodes.md):
 #: the end point within RT_EXACT_TOL_M of the lockstep end point at the same time since the first
@@ -169,6 +172,7 @@ def test_realtime_500hz_completes_move_within_tolerance_of_lockstep(tmp_path: Pa
     extra = tmp_path / "rt.yaml"
     extra.write_text(RT_YAML)
     ctrl_over = {"lambda_end": 100.0, "p_end": 100.0, "lambda_coarse": 50.0, "p_coarse": 50.0}
+    ctrl_over |= {"null_motion.kp": 3500.0, "null_motion.kd": 23.0}  # package's: for 5 kHz
     cfg = load_sim_config(CONFIG)
     from dualstage_ros.core.spec import replace_flat
 

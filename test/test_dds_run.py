@@ -235,7 +235,14 @@ def test_realtime_run_completes_with_loop_statistics(tmp_path: Path) -> None:
 
     cfg = load_sim_config(None)
     ctrl = replace_flat(
-        cfg.controller, {"lambda_end": 250.0, "p_end": 250.0, "observer.q_cutoff_hz": 50.0}
+        cfg.controller,
+        {
+            "lambda_end": 250.0,
+            "p_end": 250.0,
+            "observer.q_cutoff_hz": 50.0,
+            "null_motion.kp": 1000.0,  # the package's null motion is tuned for 5 kHz
+            "null_motion.kd": 20.0,
+        },
     )
     config = tmp_path / "config_500.yaml"
     config.write_text(dump_yaml(dataclasses.replace(cfg, control_rate_hz=500.0, controller=ctrl)))

@@ -51,7 +51,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--domain-id", metavar="N", type=int, help="ROS_DOMAIN_ID (default: free)")
     p.add_argument("--timeout", metavar="S", type=float, default=0.0, help="wall limit [s]")
     p.add_argument(
-        "--max-delay", metavar="N", type=int, default=4, help="largest delay tried [periods]"
+        "--max-delay", metavar="N", type=int, default=3, help="largest delay tried [periods]"
     )
     p.add_argument(
         "--coarse-amplitude",

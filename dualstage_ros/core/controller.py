@@ -917,8 +917,9 @@ def check_stability(
     if not stable:
         text = (
             f"controller gains are outside the discrete-time stability bound: {msg}; "
-            "raise control_rate_hz or lower lambda_end/p_end or observer.q_cutoff_hz "
-            "(see docs/controller.md), "
+            "raise control_rate_hz or lower lambda_end/p_end, observer.q_cutoff_hz or "
+            "null_motion.kp/kd (see docs/controller.md; `dualstage tune --rate HZ` writes gains "
+            "for a rate), "
             "or set on_unstable to 'warn'/'ignore'"
         )
         if action == "error":

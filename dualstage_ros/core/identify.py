@@ -236,24 +236,39 @@ class _Problem:
             imp[ev // seg_len, ev % seg_len, np.arange(ev.size)] = 1.0
             w = np.concatenate([w, imp], axis=2)
         self.w = w  # (S, L, m)
+        # R(n): the sample after the last reset (m_k = 0, k + 1 <= n), 0 if none
+        k_idx = np.arange(seg_len)
+        reset_next = np.where(mov == 0.0, k_idx[None, :] + 1, 0)  # (S, L): k + 1 at resets
+        r = np.zeros((s, seg_len), dtype=np.int64)
+        r[:, 1:] = np.maximum.accumulate(reset_next, axis=1)[:, :-1]
+        self._reset_at = r
+        self._before_reset = (r == 0).astype(np.float64)  # the initial velocity still counts
         self.v0 = np.zeros(self.w.shape[2])
         self.v0[0] = 1.0
 
     def responses(self, a: float) -> FloatArray:
-        """Position responses (S, L, 1 + m): column 0 the initial position."""
+        """Position responses (S, L, 1 + m): column 0 the initial position.
+
+        The masked recursion ``v_{n+1} = m_n (E v_n + g w_n)``, ``y_{n+1} = y_n + m_n (g v_n +
+        h w_n)`` in closed form: between resets (``m_n = 0``) ``v_n = E^n (C_n - C_R)`` with
+        ``C_n = sum_{j<n} g w_j E^-(j+1)`` and ``R`` the sample after the last reset (segments
+        are short enough, ``|a| L dt <= 50``, for the scaling to stay well within range).
+        """
         e, g, h = _zoh(a, self.dt)
         s, n_len, m = self.w.shape
+        w, mov = self.w, self.mov
+        n = np.arange(n_len, dtype=np.float64)
+        ln_e = -a * self.dt
+        cs = np.zeros((s, n_len, m))
+        cs[:, 1:, :] = np.cumsum((g * w * np.exp(-ln_e * (n + 1.0))[None, :, None])[:, :-1, :], 1)
+        c_r = np.take_along_axis(cs, self._reset_at[:, :, None], axis=1)
+        v = np.exp(ln_e * n)[None, :, None] * (cs - c_r)
+        v += (np.exp(ln_e * n)[None, :, None] * self._before_reset[:, :, None]) * self.v0
+        dy = mov[:, :, None] * (g * v + h * w)
         out = np.empty((s, n_len, m + 1))
         out[:, :, 0] = 1.0
-        y = np.zeros((s, m))
-        v = np.tile(self.v0, (s, 1))
-        w, mov = self.w, self.mov
-        for k in range(n_len):
-            out[:, k, 1:] = y
-            wk = w[:, k, :]
-            mk = mov[:, k, None]
-            y = y + mk * (g * v + h * wk)
-            v = mk * (e * v + g * wk)
+        out[:, 0, 1:] = 0.0
+        out[:, 1:, 1:] = np.cumsum(dy[:, :-1, :], axis=1)
         return out
 
     def design(self, a: float) -> tuple[FloatArray, FloatArray]:
@@ -271,7 +286,11 @@ class _Problem:
         """RSS, global parameters and the projected residual (S, L) at ``a``."""
         xp, yp = self.design(a)
         m = xp.shape[2]
-        theta, *_ = np.linalg.lstsq(xp.reshape(-1, m), yp.reshape(-1), rcond=None)
+        xa = xp.reshape(-1, m)
+        try:
+            theta = np.linalg.solve(xa.T @ xa, xa.T @ yp.reshape(-1))
+        except np.linalg.LinAlgError:
+            theta = np.linalg.lstsq(xa, yp.reshape(-1), rcond=None)[0]
         r = yp - (xp @ theta)
         return float(np.sum(r * r)), theta, r
 
@@ -319,8 +338,8 @@ def _peak_frequency(r: FloatArray, dt: float) -> float | None:
 
 def _a_grid(dt: float, seg_s: float) -> FloatArray:
     a_max = min(2000.0, 50.0 / seg_s, 0.5 / dt)
-    pos = np.geomspace(0.05, a_max, 22)
-    neg = -np.geomspace(min(50.0, a_max), 0.05, 6)
+    pos = np.geomspace(0.05, a_max, 18)
+    neg = -np.geomspace(min(50.0, a_max), 0.05, 5)
     return np.concatenate([neg, [0.0], pos])
 
 
@@ -605,16 +624,21 @@ def _delay_rms(
     segment_s: float,
     order: int,
 ) -> float:
-    """RMS residual [m] of the model ``fit`` (its a, disturbance lines) with the inputs delayed
-    by ``d`` periods (all linear parameters refitted)."""
+    """RMS residual [m] of the model of ``fit`` (its disturbance lines) with the inputs delayed
+    by ``d`` periods (a and all linear parameters refitted)."""
     if d:
         y, u = y[d:], u[:-d]
         v = None if v is None else v[d:]
     seg_len = max(8, int(round(segment_s / dt)))
     sig = _motion_signs(y, v, dt)
     prob = _Problem(y, u, sig, dt, seg_len, order, True, fit.disturbance_hz, fit.t[0])
-    rss, _theta, r = prob.solve(fit.a)
-    return math.sqrt(rss / r.size)
+    grid = _a_grid(dt, seg_len * dt)[::2]  # a moves with the delay: re-fit it (lines kept)
+    rss = [prob.solve(float(a))[0] for a in grid]
+    i = int(np.argmin(rss))
+    lo, hi = float(grid[max(i - 1, 0)]), float(grid[min(i + 1, len(grid) - 1)])
+    a = _golden(lambda x: prob.solve(x)[0], lo, hi, 10) if hi > lo else float(grid[i])
+    rss_a, _theta, r = prob.solve(a)
+    return math.sqrt(rss_a / r.size)
 
 
 def identify(
@@ -625,7 +649,7 @@ def identify(
     *,
     v1: ArrayLikeF | None = None,
     v2: ArrayLikeF | None = None,
-    max_delay: int = 4,
+    max_delay: int = 3,
     coarse_segment_s: float = 0.2,
     fine_segment_s: float = 0.05,
     coarse_disturbance_order: int = -1,
