@@ -28,15 +28,14 @@ from dualstage_ros.core.identify import (
 from dualstage_ros.core.metrics import compute_metrics
 from dualstage_ros.core.model import DualStageModel, StageModel
 from dualstage_ros.core.plant import EncoderConfig, PlantConfig
-from dualstage_ros.core.simulate import SimConfig, simulate
-from dualstage_ros.core.tune import spectral_radius, tune
+from dualstage_ros.core.simulate import simulate
+from dualstage_ros.config import load_sim_config
+from dualstage_ros.core.tune import _gains, spectral_radius, tune
 
 TRUE = DualStageModel(StageModel(3.0, 8.744), StageModel(2.0, 49.16))
 KV = 0.05  # viscous friction of the perturbation set (both stages)
 FRICTION = {"coarse": 0.03, "fine": 0.02}  # Coulomb levels of the perturbation set
-PLANT = PlantConfig(
-    coarse=TRUE.coarse, fine=TRUE.fine, encoder=EncoderConfig(resolution_m=1e-8)
-)
+PLANT = PlantConfig(coarse=TRUE.coarse, fine=TRUE.fine, encoder=EncoderConfig(resolution_m=1e-8))
 RATE = 5000.0
 SEEDS = (1, 2, 3)
 
@@ -121,10 +120,9 @@ def test_refuses_records_that_do_not_excite() -> None:
     still = np.zeros(n)
     with pytest.raises(ExcitationError, match="coarse stage: the input is constant"):
         identify(t, still, still, np.zeros((n, 2)), coarse_segment_s=0.1)
-    # the 5 mm move of the package: the coarse stage moves, the fine stage only by ~2 um and
-    # is refused (its b is not pinned to 10 %), naming the stage
-    run = simulate(SimConfig())
-    with pytest.raises(ExcitationError, match="fine stage"):
+    # the 5 mm move of the package: 0.15 s of one bang-bang move does not pin b to 10 %
+    run = simulate(load_sim_config())
+    with pytest.raises(ExcitationError, match="stage: the record pins b only to"):
         identify_run(run, max_delay=0)
     with pytest.raises(ExcitationError, match="samples"):
         identify(t[:100], still[:100], still[:100], np.ones((100, 2)))
@@ -166,22 +164,23 @@ def test_tune_gives_the_papers_gains_at_5khz_and_respects_the_delay() -> None:
     assert delayed.lambda_max < res.lambda_max
     lam = delayed.config.controller.lambda_end
     assert lam <= delayed.lambda_max / 2.0
-    # the margin is real: the delayed design at twice its bandwidth is unstable with the delay
-    twice = dataclasses.replace(
-        delayed.config.controller, lambda_end=2.2 * lam, p_end=2.2 * lam
-    )
-    assert spectral_radius(DualStageModel(), twice, 2e-4, tol=0.3, delay_periods=1) >= 1.0
+    # the margin is real: the same rules at 1.1 x lambda_max are unstable with the delay
+    beyond = _gains(delayed.config.controller, DualStageModel(), 1.1 * delayed.lambda_max, 1, 1)
+    assert spectral_radius(DualStageModel(), beyond, 2e-4, tol=0.3, delay_periods=1) >= 1.0
     with pytest.raises(ConfigurationError, match="delay_periods"):
         tune(DualStageModel(), 5000.0, delay_periods=-1)
 
 
 def test_package_config_meets_the_papers_fig6_claim() -> None:
-    from dualstage_ros.config import load_sim_config, package_yaml
+    from dualstage_ros.config import package_yaml
     from dualstage_ros.paper import paper_cases
 
-    assert package_yaml() == (
-        __import__("pathlib").Path(__file__).resolve().parents[1] / "config" / "dualstage.yaml"
-    ).read_text()
+    assert (
+        package_yaml()
+        == (
+            __import__("pathlib").Path(__file__).resolve().parents[1] / "config" / "dualstage.yaml"
+        ).read_text()
+    )
     cases = paper_cases(load_sim_config())
     nm = compute_metrics(simulate(cases["move_po_null"])).to_dict()
     po = compute_metrics(simulate(cases["move_po"])).to_dict()

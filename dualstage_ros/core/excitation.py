@@ -250,7 +250,9 @@ def simulate_excitation(
     ``yr`` holds the end-point target ``r1 + r2``.
     """
     if not (isinstance(delay_periods, int) and 0 <= delay_periods <= 100):
-        raise ConfigurationError(f"delay_periods = {delay_periods!r}: expected an integer in [0, 100]")
+        raise ConfigurationError(
+            f"delay_periods = {delay_periods!r}: expected an integer in [0, 100]"
+        )
     dt_ns = round(1e9 / control_rate_hz)
     dt = dt_ns * 1e-9
     plant = DualStagePlant(plant_config, dt)

@@ -82,6 +82,7 @@ class StageFit:
     samples: int
     segments: int
     disturbance_hz: tuple[float, ...]  # periodic disturbances found and modelled [Hz]
+    segment_s: float  # length of the fit segments [s]
     t: FloatArray = field(repr=False, compare=False)  # fitted sample times [s]
     y: FloatArray = field(repr=False, compare=False)  # measured positions [m]
     y_model: FloatArray = field(repr=False, compare=False)  # model response [m]
@@ -440,7 +441,10 @@ def fit_stage(
     if d:  # w_k = u_{k-d}: drop the first d samples
         ya, ua = ya[d:], ua[:-d]
         va = None if va is None else va[d:]
-    seg_len = max(8, int(round(segment_s / dt)))
+    # segments of segment_s, shorter for a short record (down to 20 ms) so that it has
+    # min_segments of them
+    seg_s = max(min(segment_s, ya.shape[0] * dt / min_segments), min(segment_s, 0.02))
+    seg_len = max(8, int(seg_s / dt))
     _stage_checks(name, ya, ua, seg_len, min_segments)
     sig = _motion_signs(ya, va, dt)
     if float(np.mean(sig[2])) > 0.1:
@@ -608,6 +612,7 @@ def fit_stage(
         samples=n_fit,
         segments=s_cnt,
         disturbance_hz=freqs,
+        segment_s=seg_len * dt,
         t=t,
         y=prob.y.reshape(-1).copy(),
         y_model=y_model,
@@ -629,7 +634,7 @@ def _delay_rms(
     if d:
         y, u = y[d:], u[:-d]
         v = None if v is None else v[d:]
-    seg_len = max(8, int(round(segment_s / dt)))
+    seg_len = max(8, int(round(fit.segment_s / dt)))
     sig = _motion_signs(y, v, dt)
     prob = _Problem(y, u, sig, dt, seg_len, order, True, fit.disturbance_hz, fit.t[0])
     grid = _a_grid(dt, seg_len * dt)[::2]  # a moves with the delay: re-fit it (lines kept)
@@ -639,6 +644,30 @@ def _delay_rms(
     a = _golden(lambda x: prob.solve(x)[0], lo, hi, 10) if hi > lo else float(grid[i])
     rss_a, _theta, r = prob.solve(a)
     return math.sqrt(rss_a / r.size)
+
+
+def excited_window(t: FloatArray, u: FloatArray, window_s: float = 0.05) -> tuple[float, float]:
+    """``(t_start, t_end)`` [s] of the stage's excitation phase in a record that also holds it
+    still: the contiguous span (gaps up to 4 windows or 0.3 s bridged) with the most input variation,
+    where the input's moving standard deviation over ``window_s`` exceeds 0.3 x its largest."""
+    n = t.shape[0]
+    dt = float(np.median(np.diff(t)))
+    k = max(2, min(n, int(round(window_s / dt))))
+    c1 = np.concatenate([[0.0], np.cumsum(u)])
+    c2 = np.concatenate([[0.0], np.cumsum(u * u)])
+    m = (c1[k:] - c1[:-k]) / k
+    var = np.maximum((c2[k:] - c2[:-k]) / k - m * m, 0.0)
+    sd = np.sqrt(var)
+    if sd.size == 0 or float(np.max(sd)) <= 0.0:
+        return float(t[0]), float(t[-1]) + dt
+    idx = np.flatnonzero(sd > 0.3 * float(np.max(sd)))
+    # contiguous runs (gaps up to 4 windows or 0.3 s bridged); the one with the most excitation
+    breaks = np.flatnonzero(np.diff(idx) > max(4 * k, int(0.3 / dt)))
+    starts = np.concatenate([[0], breaks + 1])
+    ends = np.concatenate([breaks, [idx.size - 1]])
+    weight = [float(np.sum(sd[idx[a] : idx[b] + 1])) for a, b in zip(starts, ends, strict=True)]
+    j = int(np.argmax(weight))
+    return float(t[idx[starts[j]]]), float(t[min(idx[ends[j]] + k, n - 1)]) + dt
 
 
 def identify(
@@ -660,8 +689,9 @@ def identify(
     """Identify both stages and the delay from a record (``u`` of shape (N, 2), ``u[k]`` the
     command computed from the sample at ``t[k]``).
 
-    ``windows`` optionally restricts each stage's fit to ``(t_start, t_end)`` [s] (its own
-    excitation phase). Refuses with :class:`ExcitationError` a record that does not excite a
+    ``windows`` restricts each stage's fit to ``(t_start, t_end)`` [s] (its own excitation
+    phase); by default each stage's window is the span where it is excited
+    (:func:`excited_window`). Refuses with :class:`ExcitationError` a record that does not excite a
     stage, including one that pins its ``b`` only to worse than ``max_b_rel_ci`` (relative
     half-width of the 95 % interval).
     """
@@ -688,13 +718,15 @@ def identify(
         uc = ua[:, col]
         va = None if v is None else np.asarray(v, dtype=np.float64)
         t_start = float(ta[0])
-        if windows and name in windows:
-            lo, hi = windows[name]
+        win = windows[name] if windows and name in windows else excited_window(ta, uc)
+        if win is not None:
+            lo, hi = win
             sel = (ta >= lo) & (ta < hi)
             ya, uc = ya[sel], uc[sel]
             va = None if va is None else va[sel]
             t_start = float(ta[sel][0]) if sel.any() else t_start
         arrays[name] = (ya, uc, va, t_start)
+
     def full(name: str, d: int) -> StageFit:
         ya, uc, va, t_start = arrays[name]
         return fit_stage(
