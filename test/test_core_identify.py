@@ -15,6 +15,7 @@ import dataclasses
 import numpy as np
 import pytest
 
+from dualstage_ros.config import load_sim_config
 from dualstage_ros.core.errors import ConfigurationError
 from dualstage_ros.core.excitation import ExcitationConfig, StageExcitation, simulate_excitation
 from dualstage_ros.core.identify import (
@@ -29,7 +30,6 @@ from dualstage_ros.core.metrics import compute_metrics
 from dualstage_ros.core.model import DualStageModel, StageModel
 from dualstage_ros.core.plant import EncoderConfig, PlantConfig
 from dualstage_ros.core.simulate import simulate
-from dualstage_ros.config import load_sim_config
 from dualstage_ros.core.tune import _gains, spectral_radius, tune
 
 TRUE = DualStageModel(StageModel(3.0, 8.744), StageModel(2.0, 49.16))

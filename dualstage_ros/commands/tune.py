@@ -89,7 +89,8 @@ def load_model(path: str, identify_json: bool) -> tuple[Any, float, int | None]:
     try:
         tree = json.loads(p.read_text()) if identify_json else yaml.safe_load(p.read_text())
     except (json.JSONDecodeError, yaml.YAMLError) as exc:
-        raise InputError(f"{path!r}: not valid {'JSON' if identify_json else 'YAML'}: {exc}")
+        kind = "JSON" if identify_json else "YAML"
+        raise InputError(f"{path!r}: not valid {kind}: {exc}") from exc
     if not isinstance(tree, dict):
         raise InputError(f"{path!r}: expected a mapping with coarse and fine models")
     if not identify_json and "coarse" not in tree:  # a dualstage config file

@@ -156,7 +156,7 @@ class StageExcitation:
         return 0.0 if self._t0 is None else t - self._t0
 
     def phase(self, t: float) -> str:
-        """``"hold"``, ``"coarse"``, ``"fine"`` or ``"done"`` at time ``t`` [s] of the experiment."""
+        """``"hold"``, ``"coarse"``, ``"fine"`` or ``"done"`` at experiment time ``t`` [s]."""
         c = self.config
         if t < c.settle_s:
             return "hold"
@@ -169,7 +169,7 @@ class StageExcitation:
         return "done"
 
     def targets(self, t: float) -> tuple[float, float]:
-        """Targets ``(r1, r2)`` [m] at experiment time ``t`` [s] (absolute coarse, relative fine)."""
+        """Targets ``(r1, r2)`` [m] at experiment time ``t`` [s] (y1 absolute, y2 relative)."""
         c = self.config
         r1, r2 = self._start[0], 0.0
         ph = self.phase(t)
@@ -257,7 +257,7 @@ def simulate_excitation(
     dt = dt_ns * 1e-9
     plant = DualStagePlant(plant_config, dt)
     exc = StageExcitation(nominal, config, dt)
-    n = int(round(config.duration_s / dt)) + 1
+    n = round(config.duration_s / dt) + 1
     queue = [(0.0, 0.0)] * delay_periods
     rec = np.zeros((n, 7))
     for k in range(n):

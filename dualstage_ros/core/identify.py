@@ -255,7 +255,7 @@ class _Problem:
         ``C_n = sum_{j<n} g w_j E^-(j+1)`` and ``R`` the sample after the last reset (segments
         are short enough, ``|a| L dt <= 50``, for the scaling to stay well within range).
         """
-        e, g, h = _zoh(a, self.dt)
+        _e, g, h = _zoh(a, self.dt)
         s, n_len, m = self.w.shape
         w, mov = self.w, self.mov
         n = np.arange(n_len, dtype=np.float64)
@@ -289,9 +289,9 @@ class _Problem:
         m = xp.shape[2]
         xa = xp.reshape(-1, m)
         try:
-            theta = np.linalg.solve(xa.T @ xa, xa.T @ yp.reshape(-1))
+            theta = np.asarray(np.linalg.solve(xa.T @ xa, xa.T @ yp.reshape(-1)), np.float64)
         except np.linalg.LinAlgError:
-            theta = np.linalg.lstsq(xa, yp.reshape(-1), rcond=None)[0]
+            theta = np.asarray(np.linalg.lstsq(xa, yp.reshape(-1), rcond=None)[0], np.float64)
         r = yp - (xp @ theta)
         return float(np.sum(r * r)), theta, r
 
@@ -321,7 +321,7 @@ def _peak_frequency(r: FloatArray, dt: float) -> float | None:
     """Frequency [Hz] of the largest peak of the segment-averaged (Hann) spectrum of the
     residual's second difference (an acceleration: a periodic disturbance shows as a line)."""
     r = np.diff(r, 2, axis=1)
-    s, n = r.shape
+    _s, n = r.shape
     if n < 16:
         return None
     win = np.hanning(n)
@@ -491,7 +491,11 @@ def fit_stage(
         rss_f = [problem((*freqs, float(f)), False).solve(a_hat)[0] for f in f_grid]
         j = int(np.argmin(rss_f))
         f_lo, f_hi = float(f_grid[max(j - 1, 0)]), float(f_grid[min(j + 1, n_f - 1)])
-        f_best = _golden(lambda f: problem((*freqs, f), False).solve(a_hat)[0], f_lo, f_hi, 16)
+
+        def rss_f1(f: float, fr: tuple[float, ...] = freqs, a0: float = a_hat) -> float:
+            return problem((*fr, f), False).solve(a0)[0]
+
+        f_best = _golden(rss_f1, f_lo, f_hi, 16)
         cand = problem((*freqs, f_best), False)
         a_c = fit_a(cand)
         if cand.solve(a_c)[0] > 0.5 * rss0:
@@ -502,9 +506,10 @@ def fit_stage(
         span = 0.5 / (ya.shape[0] * dt)
         for i_f in range(len(freqs)):
 
-            def rss_at(f: float, i_f: int = i_f) -> float:
-                fr = (*freqs[:i_f], f, *freqs[i_f + 1 :])
-                return problem(fr).solve(a_hat)[0]
+            def rss_at(
+                f: float, i_f: int = i_f, fs: tuple[float, ...] = freqs, a0: float = a_hat
+            ) -> float:
+                return problem((*fs[:i_f], f, *fs[i_f + 1 :])).solve(a0)[0]
 
             f_new = _golden(rss_at, freqs[i_f] - span, freqs[i_f] + span, 12)
             freqs = (*freqs[:i_f], f_new, *freqs[i_f + 1 :])
@@ -634,7 +639,7 @@ def _delay_rms(
     if d:
         y, u = y[d:], u[:-d]
         v = None if v is None else v[d:]
-    seg_len = max(8, int(round(fit.segment_s / dt)))
+    seg_len = max(8, round(fit.segment_s / dt))
     sig = _motion_signs(y, v, dt)
     prob = _Problem(y, u, sig, dt, seg_len, order, True, fit.disturbance_hz, fit.t[0])
     grid = _a_grid(dt, seg_len * dt)[::2]  # a moves with the delay: re-fit it (lines kept)
@@ -648,11 +653,12 @@ def _delay_rms(
 
 def excited_window(t: FloatArray, u: FloatArray, window_s: float = 0.05) -> tuple[float, float]:
     """``(t_start, t_end)`` [s] of the stage's excitation phase in a record that also holds it
-    still: the contiguous span (gaps up to 4 windows or 0.3 s bridged) with the most input variation,
-    where the input's moving standard deviation over ``window_s`` exceeds 0.3 x its largest."""
+    still: the contiguous span (gaps up to 4 windows or 0.3 s bridged) with the most input
+    variation, where the input's moving standard deviation over ``window_s`` exceeds 0.3 x its
+    largest."""
     n = t.shape[0]
     dt = float(np.median(np.diff(t)))
-    k = max(2, min(n, int(round(window_s / dt))))
+    k = max(2, min(n, round(window_s / dt)))
     c1 = np.concatenate([[0.0], np.cumsum(u)])
     c2 = np.concatenate([[0.0], np.cumsum(u * u)])
     m = (c1[k:] - c1[:-k]) / k

@@ -30,6 +30,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 
 from .controller import ControllerConfig, ControlStatus, PCSMCController, _plant_coefs, _Ref
 from .errors import ConfigurationError
@@ -37,6 +38,8 @@ from .model import DualStageModel, StageModel
 from .simulate import SimConfig
 
 __all__ = ["TuneResult", "spectral_radius", "tune"]
+
+FloatArray = NDArray[np.float64]
 
 
 def _matrix(
@@ -46,7 +49,7 @@ def _matrix(
     plant: DualStageModel,
     measured: bool,
     delay: int,
-) -> np.ndarray:  # type: ignore[type-arg]
+) -> FloatArray:
     cfg = dataclasses.replace(
         config,
         velocity_source="measured" if measured else "estimated",
