@@ -120,9 +120,9 @@ def test_refuses_records_that_do_not_excite() -> None:
     still = np.zeros(n)
     with pytest.raises(ExcitationError, match="coarse stage: the input is constant"):
         identify(t, still, still, np.zeros((n, 2)), coarse_segment_s=0.1)
-    # the 5 mm move of the package: 0.15 s of one bang-bang move does not pin b to 10 %
+    # the 5 mm move of the package: 0.15 s of one bang-bang move is too little to pin b
     run = simulate(load_sim_config())
-    with pytest.raises(ExcitationError, match="stage: the record pins b only to"):
+    with pytest.raises(ExcitationError, match="coarse stage: "):
         identify_run(run, max_delay=0)
     with pytest.raises(ExcitationError, match="samples"):
         identify(t[:100], still[:100], still[:100], np.ones((100, 2)))

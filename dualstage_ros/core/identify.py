@@ -653,8 +653,8 @@ def _delay_rms(
 
 def excited_window(t: FloatArray, u: FloatArray, window_s: float = 0.05) -> tuple[float, float]:
     """``(t_start, t_end)`` [s] of the stage's excitation phase in a record that also holds it
-    still: the contiguous span (gaps up to 4 windows or 0.3 s bridged) with the most input
-    variation, where the input's moving standard deviation over ``window_s`` exceeds 0.3 x its
+    still: the contiguous span (gaps up to 4 windows or 0.5 s bridged) with the most input
+    variation, where the input's moving standard deviation over ``window_s`` exceeds 0.5 x its
     largest."""
     n = t.shape[0]
     dt = float(np.median(np.diff(t)))
@@ -666,9 +666,9 @@ def excited_window(t: FloatArray, u: FloatArray, window_s: float = 0.05) -> tupl
     sd = np.sqrt(var)
     if sd.size == 0 or float(np.max(sd)) <= 0.0:
         return float(t[0]), float(t[-1]) + dt
-    idx = np.flatnonzero(sd > 0.3 * float(np.max(sd)))
-    # contiguous runs (gaps up to 4 windows or 0.3 s bridged); the one with the most excitation
-    breaks = np.flatnonzero(np.diff(idx) > max(4 * k, int(0.3 / dt)))
+    idx = np.flatnonzero(sd > 0.5 * float(np.max(sd)))
+    # contiguous runs (gaps up to 4 windows or 0.5 s bridged); the one with the most excitation
+    breaks = np.flatnonzero(np.diff(idx) > max(4 * k, int(0.5 / dt)))
     starts = np.concatenate([[0], breaks + 1])
     ends = np.concatenate([breaks, [idx.size - 1]])
     weight = [float(np.sum(sd[idx[a] : idx[b] + 1])) for a, b in zip(starts, ends, strict=True)]
