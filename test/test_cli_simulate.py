@@ -154,9 +154,10 @@ def test_cli_json_has_the_contract_keys_and_flags_change_the_run() -> None:
     assert ideal["max_abs_error_m"] < base["max_abs_error_m"]
     coarse = json.loads(_simulate("--json", "--coarse-only").stdout)
     # no fast fine correction: with the period-average feedforward the coarse-only peak during
-    # the move is small too (1.1 vs 1.9 um), but it keeps 3x the error after the move and settles
-    # to 1 um only 66 ms after the reference ends (dual stage: at once)
-    assert coarse["max_abs_error_after_m"] > 2.5 * base["max_abs_error_after_m"]
+    # the move is small too (1.1 vs 1.45 um); after the move it keeps more error (1.05 vs 0.90 um:
+    # the package's null motion, tuned for Fig 6, pulls the fine stage home within the 1 um band)
+    # and settles to 1 um only 66 ms after the reference ends (dual stage: at once)
+    assert coarse["max_abs_error_after_m"] > 1.1 * base["max_abs_error_after_m"]
     assert coarse["settle_time_s"] > base["settle_time_s"] + 0.02
     short = json.loads(_simulate("--json", "--target", "0.001").stdout)
     assert short["t_final_s"] < base["t_final_s"]

@@ -15,17 +15,28 @@ output-error fit of positions over each segment::
 
     y_{s,n} = y0_s + F_n(a) v0_s + b R^u_{s,n}(a) + (b c) R^1_{s,n}(a) + (b F_c) R^s_{s,n}(a)
 
-(``F_n`` the position response to a unit initial velocity, ``R^x`` to the input sequence ``x``
-from rest). For a fixed ``a`` it is linear in everything else: the nuisance columns are
-projected out per segment and ``(b, b c, b F_c)`` solved by least squares; ``a`` minimizes the
-residual over a grid then a golden-section search (variable projection). ``d`` is the integer
-delay with the smallest residual over ``0 .. max_delay``: the measured delay.
+(``F_n`` the position response to a unit initial velocity, ``R^x`` the response at rest to the
+input sequence ``x``). Friction: ``s_k`` from the velocities (measured, else central differences
+of the positions), fractional where the motion reverses inside the interval; at rest (stuck on
+friction) the input and the velocity of the interval are zeroed; every reversal, stop or start
+gets an unknown input impulse (where inside the interval friction switches is known only
+roughly, and the error would persist to the segment's end). Optional terms: the strongest
+periodic disturbance (a sine/cosine pair at the frequency found in the residual's spectrum, kept
+if it halves the residual), and per-segment disturbance polynomials (the fine stage: quadratic).
+For a fixed ``a`` it is linear in everything else: the nuisance columns are projected out per
+segment and the rest solved by least squares; ``a`` minimizes the residual over a grid then a
+golden-section search (variable projection). ``d`` is the integer delay with the smallest
+residual over ``0 .. max_delay``: the measured delay. By default each stage is fitted on the
+span of the record where it is excited (:func:`excited_window`).
 
 Confidence intervals (95 %): the covariance of ``(a, b, b c, b F_c)`` from the Jacobian ``J``
 of the projected residual, the larger of the classical ``sigma^2 (J'J)^-1`` and the
 segment-clustered sandwich ``(J'J)^-1 (sum_s J_s' r_s r_s' J_s) (J'J)^-1 S/(S-1)`` (residuals
 correlated inside a segment -- unmodelled disturbances, quantization -- widen it), with the
 Student-t quantile at ``S - 1`` degrees of freedom; ``c`` and ``F_c`` by the delta method.
+The record is also fitted in ``K <= 6`` contiguous blocks (``a`` included); where their spread,
+``t_{K-1} sd / sqrt(K)``, is wider (model error that varies along the record), it sets the
+interval.
 Where the record cannot pin a parameter (the fine stage's ``a``: within its stroke the damping
 term is a per cent of the inertial one) the interval is wide and says so.
 
