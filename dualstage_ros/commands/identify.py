@@ -74,7 +74,14 @@ def excitation_config(cfg: Any, args: argparse.Namespace) -> Any:
     """The experiment of ``--run``: defaults, the stage's stroke, the options."""
     from ..core.excitation import ExcitationConfig
 
-    changes: dict[str, Any] = {"fine_stroke_m": float(cfg.plant.fine_stroke_m)}
+    # loop bandwidths within the rate: w dt <= 0.08 rad/sample (400 rad/s at 5 kHz), which
+    # leaves room for a period or two of loop delay in realtime
+    rate = float(cfg.control_rate_hz)
+    changes: dict[str, Any] = {
+        "fine_stroke_m": float(cfg.plant.fine_stroke_m),
+        "fine_bandwidth_rad_s": min(400.0, 0.08 * rate),
+        "coarse_bandwidth_rad_s": min(20.0, 0.08 * rate),
+    }
     if args.coarse_amplitude is not None:
         changes["coarse_amplitude_m"] = float(args.coarse_amplitude)
     if args.fine_fraction is not None:
