@@ -11,7 +11,8 @@ Rules (``dt = 1 / rate``, ``c = b1 b2 / (b1 + b2)``, ``tol`` the relative uncert
 ``lambda_max`` is the largest ``lambda_end = P`` (the other gains as above) for which the
 discrete closed loop -- exact ZOH plant, the controller code, observer, velocity estimator and
 ``delay_periods`` periods of input delay -- is stable for every plant ``b_j (1 +- tol)`` (both
-stages, all four corners, measured and estimated velocity): :func:`spectral_radius`. ``margin``
+stages, all four corners, measured and estimated velocity, input delays 0, d/2 and d):
+:func:`spectral_radius` = :func:`~.controller.check_stability` with ``delay_periods``. ``margin``
 (default 2) is then a gain margin on the end-point bandwidth. The chosen gains are checked once
 more at ``lambda_end`` itself; if that fails, ``q_cutoff_hz`` and then ``w_n`` are halved until it
 holds. For the paper's model at 5 kHz this gives the paper's 500/100 rad/s, a 300 Hz observer
@@ -19,8 +20,8 @@ corner and ``kp = 2.78e4 1/m``, ``kd = 92.7 s/m`` (config/dualstage.yaml).
 
 ``delay_periods = d``: the command computed from the sample at ``t_k`` is applied over
 ``[t_{k+d}, t_{k+d+1})`` (0 in lockstep; about 1 for a realtime loop whose command arrives within
-the period). :func:`spectral_radius` models it here with a FIFO of ``d`` commands in the loop
-state (hook: replace by ``check_stability(..., delay_periods=d)`` once the core has it).
+the period). The config written carries ``stability_delay_periods = d``, so the controller's own
+start-up check covers the same delay.
 """
 
 from __future__ import annotations
@@ -29,62 +30,12 @@ import dataclasses
 import math
 from dataclasses import dataclass
 
-import numpy as np
-from numpy.typing import NDArray
-
-from .controller import ControllerConfig, ControlStatus, PCSMCController, _plant_coefs, _Ref
+from .controller import ControllerConfig, check_stability
 from .errors import ConfigurationError
-from .model import DualStageModel, StageModel
+from .model import DualStageModel
 from .simulate import SimConfig
 
 __all__ = ["TuneResult", "spectral_radius", "tune"]
-
-FloatArray = NDArray[np.float64]
-
-
-def _matrix(
-    nominal: DualStageModel,
-    config: ControllerConfig,
-    dt: float,
-    plant: DualStageModel,
-    measured: bool,
-    delay: int,
-) -> FloatArray:
-    cfg = dataclasses.replace(
-        config,
-        velocity_source="measured" if measured else "estimated",
-        on_unstable="ignore",
-        null_motion=dataclasses.replace(config.null_motion, y2_ref_m=0.0),
-    )
-    ctrl = PCSMCController.__new__(PCSMCController)
-    ctrl._setup(nominal, cfg, dt)
-    p1, p2 = _plant_coefs(plant, dt)
-    m = len(ctrl._state_vector())
-    n = 4 + m + 2 * delay
-    eps = 1.0e-12
-    ref = _Ref()
-    mat = np.zeros((n, n))
-    for i in range(n):
-        x = [0.0] * n
-        x[i] = eps
-        ctrl._load_state(x[4 : 4 + m])
-        buf = x[4 + m :]
-        y1, v1, y2, v2 = x[:4]
-        out = ctrl.step(y1, y2, v1 if measured else None, v2 if measured else None, ref)
-        if out.status is not ControlStatus.OK:  # pragma: no cover - amplitudes are tiny
-            raise RuntimeError("stability probe saturated")
-        if delay:
-            w1, w2 = buf[0], buf[1]
-            nbuf = [*buf[2:], out.u[0], out.u[1]]
-        else:
-            w1, w2 = out.u
-            nbuf = []
-        ny1 = y1 + p1.g * v1 + p1.h * p1.b * w1
-        nv1 = p1.phi * v1 + p1.g * p1.b * w1
-        ny2 = y2 + p2.g * v2 + p2.h * p2.b * w2
-        nv2 = p2.phi * v2 + p2.g * p2.b * w2
-        mat[:, i] = np.array([ny1, nv1, ny2, nv2, *ctrl._state_vector(), *nbuf]) / eps
-    return mat
 
 
 def spectral_radius(
@@ -96,22 +47,13 @@ def spectral_radius(
     delay_periods: int = 0,
 ) -> float:
     """Worst spectral radius of the closed loop over the plants ``b_j (1 +- tol)`` (and the
-    nominal one) and the velocity sources ``config`` can use, with an input delay of
-    ``delay_periods`` periods."""
-    factors = [(1.0, 1.0)]
-    if tol > 0.0:
-        factors += [(1.0 + i * tol, 1.0 + j * tol) for i in (-1, 1) for j in (-1, 1)]
-    kinds = {"auto": (True, False), "measured": (True,), "estimated": (False,)}
-    worst = 0.0
-    for measured in kinds[config.velocity_source]:
-        for k1, k2 in factors:
-            pl = DualStageModel(
-                StageModel(nominal.coarse.a, nominal.coarse.b * k1),
-                StageModel(nominal.fine.a, nominal.fine.b * k2),
-            )
-            mat = _matrix(nominal, config, dt, pl, measured, delay_periods)
-            worst = max(worst, float(np.max(np.abs(np.linalg.eigvals(mat)))))
-    return worst
+    nominal one), the velocity sources ``config`` can use and the input delays ``0, d/2, d``
+    periods: :func:`~.controller.check_stability` with ``delay_periods = d``."""
+    cfg = dataclasses.replace(config, stability_gain_tolerance=tol, on_unstable="ignore")
+    rep = check_stability(
+        nominal, cfg, dt, on_unstable="ignore", delay_periods=float(delay_periods)
+    )
+    return float(rep.spectral_radius)
 
 
 @dataclass(frozen=True)
@@ -183,7 +125,9 @@ def tune(
     base = SimConfig() if base is None else base
     dt = round(1e9 / control_rate_hz) * 1e-9
     tol = min(0.9, max(min_tolerance, b_rel_uncertainty))
-    ctrl0 = dataclasses.replace(base.controller, stability_gain_tolerance=tol)
+    ctrl0 = dataclasses.replace(
+        base.controller, stability_gain_tolerance=tol, stability_delay_periods=float(delay_periods)
+    )
 
     def rho(lam: float, wn_f: float = 1.0, q_f: float = 1.0) -> float:
         cfg = _gains(ctrl0, nominal, lam, wn_f, q_f)
