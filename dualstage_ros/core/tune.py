@@ -83,7 +83,7 @@ def _gains(base: ControllerConfig, nominal: DualStageModel, lam: float, wn_facto
         p_end=lam,
         lambda_coarse=lam1,
         p_coarse=lam1,
-        observer=dataclasses.replace(base.observer, q_cutoff_hz=q_factor * 0.6 * lam),
+        observer=dataclasses.replace(base.observer, q_cutoff_hz=round(q_factor * 0.6 * lam, 6)),
         null_motion=dataclasses.replace(
             base.null_motion, kp=float(f"{kp:.4g}"), kd=float(f"{kd:.4g}")
         ),
@@ -151,7 +151,8 @@ def tune(
                 hi = mid
         lam_max = lo
     lam = min(bandwidth_rad_s, lam_max / margin)
-    lam = float(f"{lam:.3g}")
+    step = 10.0 ** (math.floor(math.log10(lam)) - 2)  # 3 significant digits, rounded down
+    lam = round(math.floor(lam / step * (1.0 + 1e-12)) * step, 12)
     wn_f, q_f = 1.0, 1.0
     r = rho(lam, wn_f, q_f)
     notes: list[str] = []
