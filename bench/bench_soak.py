@@ -64,6 +64,8 @@ def node_argv(node: str, rate: float, work: Path, rt_priority: int = 0) -> list[
         values.update({"duration_s": 0.0, "autostart": True})
     if node == "trajectory_generator":
         values.update({"targets_m": [0.0]})
+    if node == "pcsmc_controller":  # the package's null motion is tuned for 5 kHz: the core's
+        values.update({"null_motion": {"kp": 3500.0, "kd": 23.0}})  # (stable at 1 kHz)
     override = work / f"{node}.soak.yaml"
     override.write_text(yaml.safe_dump({node: {"ros__parameters": values}}))
     args = ["--ros-args", "--params-file", str(CONFIG), "--params-file", str(override)]

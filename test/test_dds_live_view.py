@@ -97,8 +97,10 @@ def test_live_view_serves_the_loop_to_an_independent_client(tmp_path: Path) -> N
             "run",
             "--mode",
             "realtime",
-            "--rate",
-            "1000",
+            # the package's 1 kHz configuration (config/dualstage.yaml is tuned for 5 kHz: its
+            # null motion is unstable at 1 kHz and the controller refuses it)
+            "--config",
+            str(ROOT / "config" / "realtime_1khz.yaml"),
             "--compose",
             "--duration",
             "6",
