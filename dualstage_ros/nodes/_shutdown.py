@@ -57,6 +57,7 @@ EXECUTABLES = frozenset(
         "bag_recorder",
         "bag_player",
         "live_view",
+        "excitation",
         "dualstage_composed",
         "composed",
     }
