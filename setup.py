@@ -32,6 +32,7 @@ setup(
             "bag_recorder = dualstage_ros.nodes.bag_recorder:main",
             "bag_player = dualstage_ros.nodes.bag_player:main",
             "dualstage_composed = dualstage_ros.nodes.composed:main",
+            "excitation = dualstage_ros.nodes.excitation:main",
             "live_view = dualstage_ros.nodes.live_view:main",
         ],
         "dualstage_ros.drivers": [

@@ -17,15 +17,20 @@ period from the period of the answered sample), announced by ``layout.dim[2]`` w
 ``"horizon"``, ``size = H``, ``stride = 2``. The first pair is the command as before (a driver
 that reads only ``data[0:2]`` is unaffected); without the ``"horizon"`` dim a command has one
 pair (``H = 1``). The stage applies the pairs by the rule of ``core.timing``.
+
+``~/run_summary`` (diagnostic_msgs/DiagnosticStatus) of the stage: its end-of-run statistics, one
+``KeyValue`` per figure, the value as ``repr(float)`` (round-trips exactly; ``nan``/``inf``
+allowed).
 """
 
 from __future__ import annotations
 
 import math
 from array import array
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
@@ -60,9 +65,11 @@ __all__ = [
     "make_joint_states",
     "make_move_start",
     "make_reference",
+    "make_run_summary",
     "move_start_from_msg",
     "ns_to_time",
     "reference_from_msg",
+    "run_summary_values",
     "set_stamp",
     "time_to_ns",
 ]
@@ -354,3 +361,27 @@ def goal_value(msg: Float64) -> float:
     if not math.isfinite(x):
         raise InputError(f"goal = {x}: expected a finite target [m]")
     return float(x)
+
+
+def make_run_summary(
+    name: str, message: str, values: Mapping[str, float], hardware_id: str = ""
+) -> DiagnosticStatus:
+    """The stage's end-of-run statistics as a ``DiagnosticStatus`` (level OK)."""
+    st = DiagnosticStatus()
+    st.level = DiagnosticStatus.OK
+    st.name = name
+    st.message = message
+    st.hardware_id = hardware_id
+    st.values = [KeyValue(key=k, value=repr(float(v))) for k, v in values.items()]
+    return st
+
+
+def run_summary_values(msg: DiagnosticStatus) -> dict[str, float]:
+    """The figures of a ``~/run_summary`` message; values that are not numbers are skipped."""
+    out: dict[str, float] = {}
+    for kv in msg.values:
+        try:
+            out[str(kv.key)] = float(kv.value)
+        except ValueError:
+            continue
+    return out

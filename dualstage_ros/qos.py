@@ -10,6 +10,8 @@ lockstep runs (test/test_dds_run.py). ``goal`` and ``/diagnostics`` are low-rate
 ``/clock`` is reliable so that every lockstep tick reaches the trajectory node. ``move_start``
 (one event per run) is reliable and transient-local: a recorder or a stage that joins later
 still receives it.
+``~/run_summary`` (the stage's end-of-run statistics) is reliable and transient-local, depth 1:
+a reader that joins after the run still gets it while the stage is up.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ __all__ = [
     "JOINT_STATES",
     "MOVE_START",
     "REFERENCE",
+    "RUN_SUMMARY",
     "control_stream",
 ]
 
@@ -47,6 +50,12 @@ CLOCK = control_stream(2000)
 GOAL = control_stream(10)
 DIAGNOSTICS = control_stream(10)
 MOVE_START = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+RUN_SUMMARY = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
     depth=1,
     reliability=ReliabilityPolicy.RELIABLE,
