@@ -66,7 +66,9 @@ class Trial:
 
 
 def _argv(name: str, mode: str, tmp: Path) -> list[str]:
-    p = ["--ros-args", "--params-file", str(CONFIG), "-p", f"mode:={mode}"]
+    # realtime at 1 kHz: the package's 1 kHz realtime gains (the 5 kHz file is unstable there)
+    config = CONFIG.parent / "realtime_1khz.yaml" if mode == "realtime" else CONFIG
+    p = ["--ros-args", "--params-file", str(config), "-p", f"mode:={mode}"]
     p += ["-p", "wait_for_recorder:=true"]
     if mode == "realtime":
         p += ["-p", "control_rate_hz:=1000.0"]
@@ -270,8 +272,8 @@ def _run_launcher_trial(t: RunTrial) -> None:
     out = t.tmp / "run"
     argv = [str(BIN / "dualstage"), "run", "--out", str(out), "--domain-id", str(t.domain)]
     argv += ["--duration", "600", "--timeout", "120", "--mode", t.mode, "--quiet"]
-    if t.mode == "realtime":
-        argv += ["--rate", "1000"]
+    if t.mode == "realtime":  # 500 Hz: the recommended layout there is the four processes
+        argv += ["--rate", "500"]
     proc = subprocess.Popen(
         argv,
         env=ros_env(t.domain),
