@@ -198,6 +198,8 @@ def _run_experiment(args: argparse.Namespace, out: Path) -> tuple[Path, Any, flo
     ready_file.unlink(missing_ok=True)
     config_file.write_text(dump_yaml(plan.cfg))
     node_params = _node_params(args.mode, duration, bag_dir, ready_file, config_file)
+    # no trajectory generator (the excitation node stands in): nothing announces a move start
+    node_params["stage_simulator"]["wait_for_move_start"] = False
     node_params[EXCITATION] = {
         "use_sim_time": False,
         "excitation": dataclasses.asdict(exc),
