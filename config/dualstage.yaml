@@ -24,6 +24,21 @@
       fine:
         a: 2.695  # viscous pole B_e/J_e of the stage; a finite value > 0 [1/s]
         b: 40.97  # acceleration at full normalized input p*T/J_e; a finite value > 0 [m/s^2]
+    limits:
+      travel:
+        min_m: -0.1  # lower soft travel limit of the coarse stage and the end point; a finite value [m]
+        max_m: 0.1  # upper soft travel limit of the coarse stage and the end point; a finite value [m]
+      following_error:
+        moving_m: 0.0005  # following-error window while the reference moves (and for settle_s after); a finite value > 0 [m]
+        rest_m: 0.0002  # following-error window with the reference at rest (after settle_s); a finite value > 0 [m]
+        time_s: 0.0004  # time |e| must stay beyond the window before the trip (0 = first sample); a finite value in [0, 10] [s]
+        settle_s: 0.1  # time after the reference stops during which the moving window still applies; a finite value in [0, 60] [s]
+        enabled: true  # trip on a following error; true or false
+      loop_health:
+        window: 500  # sliding window of control periods the fraction is taken over; an integer in [10, 1e+06]
+        max_fraction: 0.5  # largest fraction of missed or overrun periods in the window before the trip; a finite value in (0, 1]
+        enabled: true  # trip on a broken real-time loop (realtime only); true or false
+      max_samples: 1000000  # largest number of samples of an offline run or a recorded run (duration x rate): memory and time grow with it; an integer in [1, 1e+08]
 
 trajectory_generator:
   ros__parameters:

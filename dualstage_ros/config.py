@@ -119,6 +119,13 @@ def _node_only(node: str) -> set[str]:
     return set(NODE_ONLY_PARAMETERS.get(node, ()))
 
 
+def _limits_specs() -> dict[str, Any]:
+    """``limits.*`` (core.limits.LimitsConfig): shared by every node, under ``/**``."""
+    from .core.limits import LimitsConfig
+
+    return flat_specs(LimitsConfig, "limits.")
+
+
 def _node_classes() -> dict[str, type]:
     from .core.controller import ControllerConfig
     from .core.plant import PlantConfig
@@ -217,12 +224,16 @@ def sim_config_from_dict(sections: Mapping[str, Mapping[str, Any]], source: str 
     kwargs: dict[str, Any] = {}
     # shared
     shared = dict(sections.get("/**", {}))
-    allowed_shared = set(SHARED_PARAMETERS) | _node_only("/**")
+    allowed_shared = set(SHARED_PARAMETERS) | _node_only("/**") | set(_limits_specs())
     _check_unknown(source, "/**", shared, allowed_shared)
     if "control_rate_hz" in shared:
         kwargs["control_rate_hz"] = _num(shared["control_rate_hz"])
     nominal = {k: v for k, v in shared.items() if k.startswith("nominal.")}
     kwargs["nominal"] = _build(source, "/**", DualStageModel, nominal, "nominal.")
+    from .core.limits import LimitsConfig
+
+    limits = {k: v for k, v in shared.items() if k.startswith("limits.")}
+    kwargs["limits"] = _build(source, "/**", LimitsConfig, limits, "limits.")
     # nodes
     for node, fld in NODE_FIELDS.items():
         values = dict(sections.get(node, {}))
@@ -327,6 +338,7 @@ def sim_config_sections(cfg: Any) -> dict[str, Any]:
     """The YAML tree (``/**``, node keys, ``dualstage``) of a SimConfig, every value explicit."""
     shared = {"control_rate_hz": float(cfg.control_rate_hz)}
     shared.update(to_flat(cfg.nominal, "nominal."))
+    shared.update(to_flat(cfg.limits, "limits."))
     tree: dict[str, Any] = {"/**": {"ros__parameters": _nest(shared)}}
     for node, fld in NODE_FIELDS.items():
         tree[node] = {"ros__parameters": _nest(to_flat(getattr(cfg, fld)))}
@@ -351,6 +363,7 @@ def dump_yaml(cfg: Any, header: str = "") -> str:
         OFFLINE_KEY: {k: sim_specs[k] for k in OFFLINE_PARAMETERS},
     }
     specs["/**"].update(flat_specs(DualStageModel, "nominal."))
+    specs["/**"].update(_limits_specs())
     for node, cls in _node_classes().items():
         specs[node] = flat_specs(cls)
     lines = [f"# {h}" if h else "#" for h in header.splitlines()] if header else []

@@ -150,9 +150,16 @@ def _resolved_duration(cfg: Any) -> tuple[float, tuple[float, ...]]:
 
     gen = ReferenceGenerator(cfg.nominal.coarse, cfg.trajectory, t0=0.0)
     starts = tuple(float(s.t_start) for s in gen.segments)
-    if cfg.duration_s > 0.0:
-        return float(cfg.duration_s), starts
-    return float(gen.end_time + cfg.tail_s), starts
+    from ..core.limits import check_work
+
+    duration = float(cfg.duration_s) if cfg.duration_s > 0.0 else float(gen.end_time + cfg.tail_s)
+    # bounded work: the bag, the metrics and the plots grow with the samples
+    check_work(
+        f"run of {duration:.6g} s at {cfg.control_rate_hz:g} Hz",
+        duration * cfg.control_rate_hz + 1,
+        cfg.limits.max_samples,
+    )
+    return duration, starts
 
 
 def _node_params(

@@ -133,7 +133,7 @@ def run(args: argparse.Namespace) -> int:
     """Entry point of ``dualstage simulate``."""
     from ..config import load_sim_config
     from ..core.metrics import compute_metrics
-    from ..core.simulate import simulate
+    from ..core.simulate import safety_verdict, simulate
 
     base = load_sim_config(args.config)
     cfg = apply_flags(base, args)
@@ -155,6 +155,16 @@ def run(args: argparse.Namespace) -> int:
         return 0
     data = simulate(cfg)
     metrics = compute_metrics(data, cfg.settle_tolerance_m).to_dict()
+    verdict = safety_verdict(cfg, data)  # would the nodes' safety envelope have tripped?
+    metrics.update(verdict.to_dict())
+    for key in (
+        "ref_peak_velocity_mps",
+        "ref_peak_acceleration_mps2",
+        "ref_velocity_bound_mps",
+        "ref_acceleration_bound_mps2",
+    ):
+        if key in data.info:
+            metrics[key] = data.info[key]
     if args.plot:
         from ..plots import plot_run
 
@@ -166,8 +176,36 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(metrics, allow_nan=False))
     else:
         print(format_table(metrics, _title(cfg)))
+        print(_safety_lines(metrics))
     sys.stdout.flush()
     return 0
+
+
+def _safety_lines(m: dict[str, Any]) -> str:
+    """Reference limits and the safety verdict of the run, as text."""
+    lines = []
+    if "ref_peak_velocity_mps" in m:
+        lines.append(
+            f"  {'reference peak v / bound':<30s} {m['ref_peak_velocity_mps']:.4g} / "
+            f"{m['ref_velocity_bound_mps']:.4g} m/s"
+        )
+        lines.append(
+            f"  {'reference peak a / bound':<30s} {m['ref_peak_acceleration_mps2']:.4g} / "
+            f"{m['ref_acceleration_bound_mps2']:.4g} m/s^2"
+        )
+    lines.append(
+        f"  {'following error max / windows':<30s} {m['max_following_error_m'] * 1e6:.4g} um "
+        f"(moving {m['following_error_moving_m'] * 1e6:g} um, rest "
+        f"{m['following_error_rest_m'] * 1e6:g} um)"
+    )
+    if m.get("safety_trip"):
+        lines.append(
+            f"  SAFETY: the nodes would trip at t = {m['safety_trip_time_s']:.6f} s: "
+            f"{m['safety_trip']}"
+        )
+    else:
+        lines.append(f"  {'safety envelope':<30s} {'no trip':>12s}")
+    return "\n".join(lines)
 
 
 def _title(cfg: Any) -> str:

@@ -30,13 +30,30 @@ import numpy as np
 
 from .controller import ControllerConfig, PCSMCController
 from .errors import ConfigurationError
+from .limits import (
+    FollowingErrorMonitor,
+    LimitsConfig,
+    MonitorResult,
+    TravelLimits,
+    check_work,
+    move_peaks,
+    reference_limits,
+)
 from .metrics import RunData
 from .model import DualStageModel
 from .plant import DualStagePlant, PlantConfig
 from .spec import param, validate
 from .trajectory import ReferenceGenerator, RefSample, TrajectoryConfig
 
-__all__ = ["RunData", "SimConfig", "period_ns", "sample_count", "simulate"]
+__all__ = [
+    "RunData",
+    "SafetyVerdict",
+    "SimConfig",
+    "period_ns",
+    "safety_verdict",
+    "sample_count",
+    "simulate",
+]
 
 
 def period_ns(control_rate_hz: float) -> int:
@@ -55,6 +72,7 @@ class SimConfig:
     trajectory: TrajectoryConfig = field(default_factory=TrajectoryConfig)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     plant: PlantConfig = field(default_factory=PlantConfig)
+    limits: LimitsConfig = field(default_factory=LimitsConfig)
     duration_s: float = param(
         0.0, "simulated duration (0 = end of the reference + tail_s)", unit="s", lo=0.0, hi=3600.0
     )
@@ -72,6 +90,10 @@ class SimConfig:
 
     def __post_init__(self) -> None:
         validate(self)
+        travel = TravelLimits(self.limits.travel)  # every target checked where it enters
+        for i, target in enumerate(self.trajectory.targets_m):
+            travel.require(f"trajectory.targets_m[{i}]", target)
+        travel.require("trajectory.start_position_m", self.trajectory.start_position_m)
 
     @property
     def period_ns(self) -> int:
@@ -96,8 +118,14 @@ class _StepReference:
 
 
 def sample_count(cfg: SimConfig, end_time_s: float) -> int:
-    """Number of samples ``N`` for ``cfg`` when the reference ends at ``end_time_s``."""
+    """Number of samples ``N`` for ``cfg`` when the reference ends at ``end_time_s``.
+
+    Bounded work: more than ``cfg.limits.max_samples`` raises :class:`ConfigurationError` naming
+    the duration, the rate and the limit (checked before anything is allocated).
+    """
     duration = cfg.duration_s if cfg.duration_s > 0.0 else end_time_s + cfg.tail_s
+    n = duration * 1e9 / cfg.period_ns + 1
+    check_work(f"run of {duration:.6g} s at {cfg.control_rate_hz:g} Hz", n, cfg.limits.max_samples)
     return round(duration * 1e9) // cfg.period_ns + 1
 
 
@@ -118,7 +146,13 @@ def simulate(cfg: SimConfig) -> RunData:
             raise ConfigurationError("trajectory.targets_m: a step reference needs a target [m]")
         ref = _StepReference(cfg.trajectory.targets_m[0])
     else:
-        ref = ReferenceGenerator(cfg.nominal.coarse, cfg.trajectory, t0=0.0, average_period_s=dt)
+        ref = ReferenceGenerator(
+            cfg.nominal.coarse,
+            cfg.trajectory,
+            t0=0.0,
+            average_period_s=dt,
+            travel=TravelLimits(cfg.limits.travel),
+        )
     n = sample_count(cfg, ref.end_time)
     plant = DualStagePlant(cfg.plant, dt)
     ctrl = PCSMCController(cfg.nominal, cfg.controller, dt)
@@ -165,6 +199,12 @@ def _run_info(cfg: SimConfig, ref: ReferenceGenerator | _StepReference) -> dict[
     }
     if isinstance(ref, ReferenceGenerator):
         info["alpha"] = float(cfg.trajectory.alpha)
+        lim = reference_limits(cfg.nominal.coarse, cfg.trajectory.alpha)
+        info["ref_velocity_bound_mps"] = lim.max_velocity_mps
+        info["ref_acceleration_bound_mps2"] = lim.max_acceleration_mps2
+        peaks = [move_peaks(s) for s in ref.segments]
+        info["ref_peak_velocity_mps"] = max((p[0] for p in peaks), default=0.0)
+        info["ref_peak_acceleration_mps2"] = max((p[1] for p in peaks), default=0.0)
         moving = [s for s in ref.segments if s.t_final > s.t_start]
         if moving:
             info["t_start_s"] = float(moving[0].t_start)
@@ -176,3 +216,57 @@ def _run_info(cfg: SimConfig, ref: ReferenceGenerator | _StepReference) -> dict[
         info["alpha"] = math.nan
         info["t_start_s"] = info["t_switch_s"] = info["t_final_s"] = 0.0
     return info
+
+
+@dataclass(frozen=True)
+class SafetyVerdict:
+    """Would the nodes' safety envelope have tripped on this run? (:func:`safety_verdict`)
+
+    ``trip``: the reason of the first trip (``""``: none), ``t_trip_s`` its sample time (NaN:
+    none); ``max_following_error_m`` the largest ``|e|`` of the run and the windows it is
+    checked against.
+    """
+
+    trip: str
+    t_trip_s: float
+    max_following_error_m: float
+    moving_window_m: float
+    rest_window_m: float
+
+    def to_dict(self) -> dict[str, object]:
+        return {
+            "safety_trip": self.trip or None,
+            "safety_trip_time_s": None if math.isnan(self.t_trip_s) else self.t_trip_s,
+            "max_following_error_m": self.max_following_error_m,
+            "following_error_moving_m": self.moving_window_m,
+            "following_error_rest_m": self.rest_window_m,
+        }
+
+
+def safety_verdict(cfg: SimConfig, data: RunData) -> SafetyVerdict:
+    """Replay the stage's travel check and the following-error monitor over a recorded run.
+
+    The offline loop itself does not stop (its result is the run as simulated); this says
+    whether the nodes, with the same ``cfg.limits``, would have latched a safe stop, and when.
+    The error is the end-point error ``e = r - (y1 + y2)``; the reference moves while its
+    velocity or acceleration is non-zero.
+    """
+    travel = TravelLimits(cfg.limits.travel)
+    fe = FollowingErrorMonitor(cfg.limits.following_error)
+    y1, y2, yr = data.y1, data.y2, data.yr
+    moving = (data.vr != 0.0) | (data.ar != 0.0)
+    e = yr - (y1 + y2)
+    trip, t_trip = "", math.nan
+    t_ns = np.arange(len(data.t), dtype=np.int64) * cfg.period_ns
+    for k in range(len(data.t)):
+        res, which, value = travel.check_position(float(y1[k]), float(y2[k]))
+        if not res.ok:
+            trip = travel.reason(f"measured {which}", value, res)
+            t_trip = float(data.t[k])
+            break
+        if fe.update(int(t_ns[k]), float(e[k]), bool(moving[k])) is MonitorResult.TRIPPED:
+            trip, t_trip = fe.reason, float(data.t[k])
+            break
+    max_e = float(np.max(np.abs(e))) if len(e) else 0.0
+    fcfg = cfg.limits.following_error
+    return SafetyVerdict(trip, t_trip, max_e, fcfg.moving_m, fcfg.rest_m)

@@ -33,6 +33,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .controller import BatchPCSMCController
+from .limits import check_work
 from .metrics import Metrics, RunData, compute_metrics
 from .plant import BatchPlant, PlantConfig
 from .simulate import SimConfig, _run_info, sample_count
@@ -244,6 +245,7 @@ def run_sweep(
     if cfg.reference == "step":
         raise NotImplementedError("sweep: only the time-optimal reference is supported")
     n = sample_count(cfg, ref.end_time)
+    check_work(f"sweep of {bsz} plants x {n} samples", n * bsz, cfg.limits.max_samples)
     plant = BatchPlant(plants, dt)
     ctrl = BatchPCSMCController(cfg.nominal, cfg.controller, dt, bsz)
     y1 = np.empty((n, bsz))

@@ -41,6 +41,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .errors import ConfigurationError, InputError
+from .limits import TravelLimits
 from .model import StageModel
 from .spec import param, validate
 
@@ -100,6 +101,7 @@ class ReplanResult(Enum):
     ALREADY_THERE = "already_there"  # reference at rest at the target at t (later moves dropped)
     REJECTED_NOT_FINITE = "rejected_not_finite"  # target or time NaN/inf: nothing changed
     REJECTED_IN_PAST = "rejected_in_past"  # t before t0 or before the last set_goal: unchanged
+    REJECTED_OUT_OF_TRAVEL = "rejected_out_of_travel"  # outside the travel limits: unchanged
 
     @property
     def ok(self) -> bool:
@@ -415,6 +417,7 @@ class ReferenceGenerator:
         t0: float = 0.0,
         *,
         average_period_s: float = 0.0,
+        travel: TravelLimits | None = None,
     ) -> None:
         if not isinstance(config, TrajectoryConfig):
             raise ConfigurationError(f"config = {config!r}: expected a TrajectoryConfig")
@@ -430,6 +433,11 @@ class ReferenceGenerator:
                 "(0 = instantaneous acceleration)"
             )
         self.average_period_s = avg
+        self.travel = travel
+        self.last_refusal = ""  # reason of the last REJECTED_OUT_OF_TRAVEL
+        if travel is not None:
+            for i, target in enumerate(config.targets_m):
+                travel.require(f"trajectory.targets_m[{i}]", target)
         self.start_position = config.start_position_m
         self._tl = _Timeline()
         self._frozen_until = self.t0  # time of the last set_goal: history before it is fixed
@@ -521,6 +529,8 @@ class ReferenceGenerator:
         of the plan (and not before the last :meth:`set_goal` time)."""
         target = _real("target_m", target_m, "m")
         dwell = _real("dwell_s", dwell_s, "s")
+        if self.travel is not None:
+            self.travel.require("target_m", target)
         if dwell < 0.0:
             raise InputError(f"dwell_s = {dwell_s!r}: expected a finite value >= 0 [s]")
         self._append(target, dwell)
@@ -537,13 +547,19 @@ class ReferenceGenerator:
         from the reference state (position and velocity) at ``t``; queued moves are dropped.
 
         Position and velocity stay continuous at ``t``. Never raises on a bad goal: returns a
-        ``REJECTED_*`` result and leaves the plan unchanged.
+        ``REJECTED_*`` result and leaves the plan unchanged; a target outside the travel limits
+        (``travel``) is ``REJECTED_OUT_OF_TRAVEL`` with the reason in :attr:`last_refusal`.
         """
         try:
             target = _real("target_m", target_m, "m")
             t = _real("t", t, "s")
         except InputError:
             return ReplanResult.REJECTED_NOT_FINITE
+        if self.travel is not None:
+            check = self.travel.check_target(target)
+            if not check.ok:
+                self.last_refusal = self.travel.reason("goal", target, check)
+                return ReplanResult.REJECTED_OUT_OF_TRAVEL
         if t < self._frozen_until:
             return ReplanResult.REJECTED_IN_PAST
         tl = self._tl

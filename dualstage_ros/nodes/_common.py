@@ -25,6 +25,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 from ..core.errors import DualStageError
+from ..core.limits import LimitsConfig
 from ..core.model import DualStageModel
 from ..core.simulate import SimConfig
 from ..core.spec import ParamSpec, flat_specs, flat_specs_one
@@ -64,12 +65,13 @@ def rt_priority_spec() -> ParamSpec:
 
 
 def common_specs(with_nominal: bool = True) -> dict[str, ParamSpec]:
-    """``control_rate_hz`` (+ ``nominal.*``), ``mode``, ``rt_priority``."""
+    """``control_rate_hz`` (+ ``nominal.*``), ``mode``, ``rt_priority``, ``limits.*``."""
     specs: dict[str, ParamSpec] = {"control_rate_hz": flat_specs_one(SimConfig, "control_rate_hz")}
     if with_nominal:
         specs.update(flat_specs(DualStageModel, "nominal."))
     specs["mode"] = mode_spec()
     specs["rt_priority"] = rt_priority_spec()
+    specs.update(flat_specs(LimitsConfig, "limits."))  # the safety envelope (core.limits)
     return specs
 
 

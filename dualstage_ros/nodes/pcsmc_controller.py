@@ -35,12 +35,13 @@ import sys
 import time
 import warnings
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
+from std_srvs.srv import Trigger
 
 from .. import qos
 from ..conversions import (
@@ -59,6 +60,7 @@ from ..core.controller import (
     check_stability,
 )
 from ..core.errors import DualStageError
+from ..core.limits import FollowingErrorMonitor, LimitsConfig, LoopHealthMonitor, MonitorResult
 from ..core.model import DualStageModel
 from ..core.safety import MeasurementCheck, SampleCounter, Watchdog, check_measurement
 from ..core.simulate import period_ns
@@ -96,6 +98,7 @@ class ControllerNodeConfig:
     warning: str
     watchdog_periods: int = 10
     wait_for_recorder: bool = False
+    limits: LimitsConfig = field(default_factory=LimitsConfig)
 
 
 def _specs() -> dict[str, Any]:
@@ -142,6 +145,7 @@ def _build(v: Mapping[str, Any]) -> ControllerNodeConfig:
         text,
         watchdog_periods=int(v["watchdog_periods"]),
         wait_for_recorder=bool(v["wait_for_recorder"]),
+        limits=from_flat(LimitsConfig, v, "limits.", strict=False),
     )
 
 
@@ -211,6 +215,13 @@ class PCSMCControllerNode(Node):
         if not self.lockstep:  # checked every half timeout: zero within 1.5x watchdog_periods
             check_ns = cfg.period_ns * max(1, cfg.watchdog_periods // 2)
             self.create_timer(check_ns * 1e-9, self._check_watchdog, clock=steady_clock())
+        # safety envelope (issue 9): following-error and loop-health trips, latched; ~/reset
+        self.following = FollowingErrorMonitor(cfg.limits.following_error)
+        self.loop_health = LoopHealthMonitor(cfg.limits.loop_health)
+        self.trip_reason = ""
+        self.trips: dict[str, int] = {}
+        self._lost_seen = 0
+        self.create_service(Trigger, "~/reset", self._on_reset)
         self._diag = DiagnosticsPublisher(self, self._collect_diagnostics)
 
     # -- helpers ------------------------------------------------------------------------------
@@ -260,6 +271,8 @@ class PCSMCControllerNode(Node):
         y1, y2 = sample.positions
         vel = sample.velocities
         t_in = time.monotonic_ns()
+        if self._supervise(sample.stamp_ns, ref.position - (y1 + y2), ref):
+            return
         if self._held_zero:  # measurements resumed after the watchdog: bumpless restart
             self._held_zero = False
             self._started = False
@@ -285,6 +298,62 @@ class PCSMCControllerNode(Node):
         self._stats.latency(t_out - t_in)
         if abs(u[0]) >= 1.0 or abs(u[1]) >= 1.0:
             self._saturated += 1
+        if not self.lockstep:
+            # loop health: a step longer than a period is an overrun; each state lost since the
+            # last step (a gap in the stamps) a missed period
+            lost = self._samples.lost
+            gap = min(lost - self._lost_seen, 1000)
+            self._lost_seen = lost
+            bad = int(t_out - t_in > self.cfg.period_ns) + gap
+            if self.loop_health.update(bad, 1 + gap) is MonitorResult.TRIPPED:
+                self._trip("loop_health", self.loop_health.reason)
+
+    # -- safety envelope (issue 9) ----------------------------------------------------------
+    def _supervise(self, stamp: int, error_m: float, ref: RefSample) -> bool:
+        """Following-error check of a state; True when the output is latched at zero (the
+        state is answered with a zero command, the controller restarts after ``~/reset``)."""
+        moving = ref.velocity != 0.0 or ref.acceleration != 0.0
+        res = self.following.update(stamp, error_m, moving)
+        if res is MonitorResult.TRIPPED:
+            self._trip("following_error", self.following.reason)
+        if not self.trip_reason:
+            return False
+        self._publish(0.0, 0.0, stamp, None)
+        return True
+
+    def _trip(self, kind: str, reason: str) -> None:
+        """Latch a safe stop: zero commands from now on, ERROR on /diagnostics."""
+        if self.trip_reason:
+            return
+        self.trip_reason = reason
+        self.trips[kind] = self.trips.get(kind, 0) + 1
+        self._started = False  # bumpless restart from the measured state after ~/reset
+        fill_command(self._cmd, 0.0, 0.0, max(self._answered, 0))
+        self._send_cmd()
+        self._last_u = (0.0, 0.0)
+        self.get_logger().error(f"SAFE STOP ({kind}): {reason}; zero command until ~/reset")
+
+    def _on_reset(self, request: Any, response: Any) -> Any:
+        """``~/reset``: release a following-error / loop-health stop once its cause is gone."""
+        if not self.trip_reason:
+            response.success = True
+            response.message = "no safe stop latched"
+            return response
+        why = None
+        if self.following.latched:
+            why = self.following.reset()
+        if why is None and self.loop_health.latched:
+            why = self.loop_health.reset()
+        if why is not None:
+            self.get_logger().warning(f"~/reset refused: {why}")
+            response.success = False
+            response.message = f"reset refused: cause persists: {why}"
+            return response
+        self.get_logger().warning(f"safe stop released by ~/reset ({self.trip_reason})")
+        self.trip_reason = ""
+        response.success = True
+        response.message = "safe stop released"
+        return response
 
     # -- callbacks ----------------------------------------------------------------------------
     def _on_state(self, msg: JointState) -> None:
@@ -393,6 +462,7 @@ class PCSMCControllerNode(Node):
             expected_rate_hz=self.cfg.control_rate_hz,
             watchdog_trips=self._wd.trips,
             watchdog_expired=self._held_zero,
+            estop=self.trip_reason,
             saturation_fraction=self._saturated / self.steps if self.steps else 0.0,
             refused=dict(self.refused),
             refused_in_window=total_refused - self._refused_reported,
@@ -402,6 +472,12 @@ class PCSMCControllerNode(Node):
                 "republished": self.republished,
                 "out_of_order_samples": self._samples.out_of_order,
                 "loop_mode": self.cfg.loop_mode,
+                "following_error_max_m": self.following.max_abs_m,
+                "following_error_moving_m": self.following.config.moving_m,
+                "following_error_rest_m": self.following.config.rest_m,
+                "following_error_trips": self.trips.get("following_error", 0),
+                "loop_health_trips": self.trips.get("loop_health", 0),
+                "loop_health_fraction": self.loop_health.fraction,
             },
         )
         self._refused_reported = total_refused
@@ -409,6 +485,14 @@ class PCSMCControllerNode(Node):
 
     def _on_params(self, cfg: ControllerNodeConfig, names: tuple[str, ...]) -> None:
         self._report_stability(cfg)
+        if cfg.limits.following_error != self.following.config:
+            old = self.following
+            self.following = FollowingErrorMonitor(cfg.limits.following_error)
+            self.following.latched, self.following.reason = old.latched, old.reason
+        if cfg.limits.loop_health != self.loop_health.config:
+            old_lh = self.loop_health
+            self.loop_health = LoopHealthMonitor(cfg.limits.loop_health)
+            self.loop_health.latched, self.loop_health.reason = old_lh.latched, old_lh.reason
         if cfg.watchdog_periods != self.cfg.watchdog_periods:
             self._wd = Watchdog(cfg.watchdog_periods, cfg.period_ns)
         self.cfg = cfg

@@ -40,7 +40,7 @@ from __future__ import annotations
 import sys
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from rclpy.duration import Duration
@@ -59,6 +59,7 @@ from ..conversions import (
     make_joint_states,
 )
 from ..core.errors import ConfigurationError, DualStageError
+from ..core.limits import LimitsConfig, LoopHealthMonitor, MonitorResult, TravelLimits
 from ..core.safety import (
     CommandCheck,
     EStopLatch,
@@ -68,7 +69,7 @@ from ..core.safety import (
     clip_into_stop,
 )
 from ..core.simulate import period_ns
-from ..core.spec import ParamSpec, flat_specs
+from ..core.spec import ParamSpec, flat_specs, from_flat
 from ..diagnostics import DiagnosticsPublisher, LoopStats, NodeHealth, health_status
 from ..drivers.base import DriverError, StageDriver, load_driver
 from ..params import ParameterGuard, _overrides, node_spec
@@ -105,6 +106,7 @@ class StageHostConfig:
     rt_priority: int
     safety: SafetyConfig
     driver_params: Mapping[str, Any]
+    limits: LimitsConfig = field(default_factory=LimitsConfig)
 
 
 class LatencyHistogram:
@@ -225,6 +227,7 @@ class StageSimulator(LifecycleNode):
                 int(v["rt_priority"]),
                 safety,
                 {k: v[k] for k in dnames},
+                from_flat(LimitsConfig, v, "limits.", strict=False),
             )
 
         self.params = ParameterGuard(
@@ -259,6 +262,7 @@ class StageSimulator(LifecycleNode):
         self.create_service(Trigger, "~/emergency_stop", self._on_emergency_stop)
         self.create_service(Trigger, "~/reset", self._on_estop_reset)
         self._stroke = fine_stroke_of(self.cfg.driver_params)
+        self._envelope(self.cfg)
 
     # -- counters ---------------------------------------------------------------------------
     def _reset_counters(self) -> None:
@@ -574,7 +578,8 @@ class StageSimulator(LifecycleNode):
         now = time.monotonic_ns()
         self.ticks += 1
         self.stats.tick(now)
-        if self._pub_stamp >= 0 and self._answered != self._pub_stamp:
+        missed = self._pub_stamp >= 0 and self._answered != self._pub_stamp
+        if missed:
             self.misses += 1
             self.stats.miss()
         expired = self._watchdog.expired(now) and self._pub_stamp >= 0
@@ -593,12 +598,18 @@ class StageSimulator(LifecycleNode):
                 n = 1 if n < 1 else min(n, 1000)
                 if n > 1:
                     self.overruns += n - 1
+                self._loop_health(int(missed) + n - 1, n)
+                if self.estop.active:
+                    u1 = u2 = 0.0
                 drv.write(u1, u2)
                 for _ in range(n):
                     drv.advance(pns)
                 self._rt_k += n
-        elif expired:
-            drv.stop()
+        else:
+            if self._pub_stamp >= 0:
+                self._loop_health(int(missed), 1)
+            if expired or self.estop.active:
+                drv.stop()
         sample = drv.read()
         self._sample = sample
         # the sample time on the wall clock (epoch), as a hardware driver stamps it
@@ -650,7 +661,12 @@ class StageSimulator(LifecycleNode):
 
     # -- safety (issue 5) ----------------------------------------------------------------------
     def _account(self, sample: Any) -> None:
-        """Saturation and fine-stroke statistics of a published sample."""
+        """Saturation and fine-stroke statistics of a published sample; travel check (issue 9)."""
+        y1, y2 = sample.positions
+        if not (self.travel.min_m <= y1 <= self.travel.max_m) or not (
+            self.travel.min_m <= y1 + y2 <= self.travel.max_m
+        ):
+            self._travel_trip(y1, y2)
         self.sampled += 1
         a = sample.applied
         if abs(a[0]) >= 1.0 or abs(a[1]) >= 1.0:
@@ -669,6 +685,47 @@ class StageSimulator(LifecycleNode):
             self.clipped += 1
         return out
 
+    # -- safety envelope (issue 9, core.limits) --------------------------------------------
+    def _envelope(self, cfg: StageHostConfig) -> None:
+        """(Re)build the travel limits and the loop-health monitor of ``cfg.limits``."""
+        self.travel = TravelLimits(cfg.limits.travel)
+        old = getattr(self, "loop_health", None)
+        if old is None or old.config != cfg.limits.loop_health:
+            self.loop_health = LoopHealthMonitor(cfg.limits.loop_health)
+            if old is not None and old.latched:  # a new window must prove the loop healthy
+                self.loop_health.latched, self.loop_health.reason = True, old.reason
+        if not hasattr(self, "trips"):
+            self.trips: dict[str, int] = {}
+
+    def _safe_stop(self, kind: str, reason: str) -> None:
+        """Latch the e-stop with ``reason``: zero input now (driver.stop), counted per kind."""
+        new = self.estop.trip(reason)
+        self._u = (0.0, 0.0)
+        if self.driver is not None:
+            self.driver.stop()
+        if new:
+            self.trips[kind] = self.trips.get(kind, 0) + 1
+            self.get_logger().error(f"SAFE STOP ({kind}): {reason}; latched until ~/reset")
+
+    def _travel_trip(self, y1: float, y2: float) -> None:
+        res, which, value = self.travel.check_position(y1, y2)
+        if not res.ok:
+            self._safe_stop("travel", self.travel.reason(f"measured {which}", value, res))
+
+    def _loop_health(self, bad: int, periods: int) -> None:
+        """Realtime: one tick covering ``periods`` control periods, ``bad`` of them missed."""
+        if self.loop_health.update(bad, periods) is MonitorResult.TRIPPED:
+            self._safe_stop("loop_health", self.loop_health.reason)
+
+    def _reset_refusal(self) -> str | None:
+        """Why ``~/reset`` must not release the latch now (the cause persists), or None."""
+        y1, y2 = self._sample.positions if self.driver is not None else (0.0, 0.0)
+        res, which, value = self.travel.check_position(y1, y2)
+        if not res.ok:
+            return "cause persists: " + self.travel.reason(f"measured {which}", value, res)
+        why = self.loop_health.reset()
+        return None if why is None else "cause persists: " + why
+
     def _on_emergency_stop(self, request: Any, response: Any) -> Any:
         """``~/emergency_stop``: zero the output now and latch until ``~/reset``."""
         new = self.estop.trip("emergency_stop service")
@@ -684,7 +741,14 @@ class StageSimulator(LifecycleNode):
         return response
 
     def _on_estop_reset(self, request: Any, response: Any) -> Any:
-        """``~/reset``: release the emergency-stop latch (commands are applied again)."""
+        """``~/reset``: release the emergency-stop latch (commands are applied again); refused
+        with the reason while its cause persists (outside the travel, loop still unhealthy)."""
+        why = self._reset_refusal() if self.estop.active else None
+        if why is not None:
+            self.get_logger().warning(f"~/reset refused: {why}")
+            response.success = False
+            response.message = f"reset refused: {why}"
+            return response
         was = self.estop.reset()
         if was:
             self.get_logger().warning("emergency stop released by ~/reset")
@@ -710,12 +774,19 @@ class StageSimulator(LifecycleNode):
                 "republished": self.republished,
                 "clipped_into_stop": self.clipped,
                 "estop_ignored": self.estop_ignored,
+                "travel_min_m": self.travel.min_m,
+                "travel_max_m": self.travel.max_m,
+                "travel_trips": self.trips.get("travel", 0),
+                "loop_health_trips": self.trips.get("loop_health", 0),
+                "loop_health_fraction": self.loop_health.fraction,
+                "loop_health_max_fraction": self.loop_health.config.max_fraction,
             },
         )
         return [health_status(self.get_fully_qualified_name(), health)]
 
     def _on_params(self, cfg: StageHostConfig, names: tuple[str, ...]) -> None:
         self.cfg = cfg
+        self._envelope(cfg)
         if self.driver is not None:
             self._watchdog = Watchdog(cfg.safety.watchdog_periods, cfg.period_ns)
         if cfg.duration_s > 0.0:

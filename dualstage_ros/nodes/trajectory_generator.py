@@ -30,7 +30,7 @@ import dataclasses
 import sys
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from rclpy.node import Node
@@ -47,10 +47,11 @@ from ..conversions import (
     time_to_ns,
 )
 from ..core.errors import DualStageError
+from ..core.limits import LimitsConfig, TravelLimits, move_peaks, reference_limits
 from ..core.model import DualStageModel
 from ..core.simulate import period_ns
 from ..core.spec import from_flat
-from ..core.trajectory import ReferenceGenerator, RefSample, TrajectoryConfig
+from ..core.trajectory import ReferenceGenerator, RefSample, ReplanResult, TrajectoryConfig
 from ..diagnostics import DiagnosticsPublisher, LoopStats, NodeHealth, health_status
 from ..params import ParameterGuard, node_spec, prefixed_specs
 from ._common import (
@@ -79,6 +80,7 @@ class TrajectoryNodeConfig:
     rt_priority: int
     outage_periods: int = 50
     wait_for_recorder: bool = False
+    limits: LimitsConfig = field(default_factory=LimitsConfig)
 
 
 def _specs() -> dict[str, Any]:
@@ -108,6 +110,10 @@ def _build(v: Mapping[str, Any]) -> TrajectoryNodeConfig:
         TrajectoryConfig, {k: v[k] for k in v if k in prefixed_specs(TrajectoryConfig)}
     )
     rate = float(v["control_rate_hz"])
+    limits = from_flat(LimitsConfig, v, "limits.", strict=False)
+    travel = TravelLimits(limits.travel)  # a target outside is refused at start-up / on a set
+    for i, target in enumerate(traj.targets_m):
+        travel.require(f"targets_m[{i}]", target)
     return TrajectoryNodeConfig(
         rate,
         period_ns(rate),
@@ -118,6 +124,7 @@ def _build(v: Mapping[str, Any]) -> TrajectoryNodeConfig:
         int(v["rt_priority"]),
         outage_periods=int(v["outage_periods"]),
         wait_for_recorder=bool(v["wait_for_recorder"]),
+        limits=limits,
     )
 
 
@@ -148,6 +155,7 @@ class TrajectoryGenerator(Node):
         self.published = 0
         self.goals_accepted = 0
         self.goals_refused = 0
+        self.goals_refused_travel = 0  # issue 9: outside the travel limits
         self._pub = self.create_publisher(JointState, "reference", qos.REFERENCE)
         self._readers_ok = False
         self.create_subscription(Float64, "goal", self._on_goal, qos.GOAL)
@@ -197,9 +205,21 @@ class TrajectoryGenerator(Node):
         """The reference of ``traj`` from ``t0`` [s]; its acceleration is the average over the
         control period, ``(v_r(t + dt) - v_r(t)) / dt``, as in ``core.simulate``."""
         cfg = self.cfg
-        return ReferenceGenerator(
-            cfg.nominal.coarse, traj, t0=t0, average_period_s=cfg.period_ns * 1e-9
+        gen = ReferenceGenerator(
+            cfg.nominal.coarse,
+            traj,
+            t0=t0,
+            average_period_s=cfg.period_ns * 1e-9,
+            travel=TravelLimits(cfg.limits.travel),
         )
+        lim = reference_limits(cfg.nominal.coarse, traj.alpha)
+        self.get_logger().info(
+            f"plan: {len(gen.segments)} move(s) ending at {gen.end_time:.6f} s; reference "
+            f"|v| < {lim.max_velocity_mps:.4g} m/s, |a| < {lim.max_acceleration_mps2:.4g} m/s^2 "
+            f"(alpha {traj.alpha:g}); travel [{cfg.limits.travel.min_m:g}, "
+            f"{cfg.limits.travel.max_m:g}] m"
+        )
+        return gen
 
     def _send(self) -> None:
         """Publish the (refilled) reference, and hand it to a controller in this process."""
@@ -307,10 +327,18 @@ class TrajectoryGenerator(Node):
         result = self.gen.set_goal(target, t)
         if result.ok:
             self.goals_accepted += 1
+            seg = self.gen.segments[-1] if self.gen.segments else None
+            v_pk, a_pk = move_peaks(seg) if seg is not None else (0.0, 0.0)
+            move = seg.t_final - t if seg is not None else 0.0
             self.get_logger().info(
                 f"goal {target:.9g} m at t = {t:.6f} s: {result.value}, "
-                f"move ends at {self.gen.end_time:.6f} s"
+                f"move ends at {self.gen.end_time:.6f} s (move time {max(move, 0.0):.6f} s, "
+                f"peak |v| {v_pk:.4g} m/s, peak |a| {a_pk:.4g} m/s^2)"
             )
+        elif result is ReplanResult.REJECTED_OUT_OF_TRAVEL:
+            self.goals_refused += 1
+            self.goals_refused_travel += 1
+            self.get_logger().warning(f"goal refused before planning: {self.gen.last_refusal}")
         else:
             self.goals_refused += 1
             self.get_logger().warning(f"goal {target} m at t = {t:.6f} s refused: {result.value}")
@@ -378,6 +406,9 @@ class TrajectoryGenerator(Node):
                 "published": self.published,
                 "goals_accepted": self.goals_accepted,
                 "goals_refused": self.goals_refused,
+                "goals_refused_travel": self.goals_refused_travel,
+                "travel_min_m": self.cfg.limits.travel.min_m,
+                "travel_max_m": self.cfg.limits.travel.max_m,
                 "final_target_m": self.gen.final_target if self.gen is not None else float("nan"),
             },
         )
