@@ -29,9 +29,10 @@
         min_m: -0.1  # lower soft travel limit of the coarse stage and the end point; a finite value [m]
         max_m: 0.1  # upper soft travel limit of the coarse stage and the end point; a finite value [m]
       following_error:
-        moving_m: 0.0005  # following-error window while the reference moves (and for settle_s after); a finite value > 0 [m]
-        rest_m: 0.0002  # following-error window with the reference at rest (after settle_s); a finite value > 0 [m]
-        time_s: 0.0004  # time |e| must stay beyond the window before the trip (0 = first sample); a finite value in [0, 10] [s]
+        moving_m: 0.005  # end-point following-error window while the reference moves (and for settle_s after); a finite value > 0 [m]
+        rest_m: 0.0005  # end-point following-error window with the reference at rest (after settle_s); a finite value > 0 [m]
+        coarse_m: 0.0  # coarse-stage window on |r - y1| (what the fine stage must absorb): set below the fine stroke to trip before the fine stage reaches its stop; 0 = off; a finite value >= 0 [m]
+        time_s: 0.0004  # time the error must stay beyond a window before the trip (0 = first sample); a finite value in [0, 10] [s]
         settle_s: 0.1  # time after the reference stops during which the moving window still applies; a finite value in [0, 60] [s]
         enabled: true  # trip on a following error; true or false
       loop_health:

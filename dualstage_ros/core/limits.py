@@ -9,7 +9,9 @@ ros2_control joint limits), as small pure classes the nodes and the offline simu
   may not be trusted): outside is a latched safe stop at the stage.
 - :class:`FollowingErrorMonitor` -- latches when ``|e| = |r - (y1 + y2)|`` stays beyond a window
   for ``time_s``: one window while the reference moves (and for ``settle_s`` after it stops),
-  a tighter one at rest.
+  a tighter one at rest; optionally (``coarse_m``) when the coarse error ``|r - y1|`` -- what
+  the fine stage absorbs -- nears the fine stroke: the end-point error only grows once the fine
+  stage is at its stop, so only this window trips before it gets there.
 - :class:`LoopHealthMonitor` -- latches when more than ``max_fraction`` of the last ``window``
   control periods were missed deadlines or overruns.
 - :func:`reference_limits` -- the largest velocity and acceleration the time-optimal reference
@@ -81,22 +83,29 @@ class FollowingErrorConfig:
     sizes the windows from the measured nominal errors)."""
 
     moving_m: float = param(
-        0.0005,
-        "following-error window while the reference moves (and for settle_s after)",
+        0.005,
+        "end-point following-error window while the reference moves (and for settle_s after)",
         unit="m",
         lo=0.0,
         lo_open=True,
     )
     rest_m: float = param(
-        0.0002,
-        "following-error window with the reference at rest (after settle_s)",
+        0.0005,
+        "end-point following-error window with the reference at rest (after settle_s)",
         unit="m",
         lo=0.0,
         lo_open=True,
     )
+    coarse_m: float = param(
+        0.0,
+        "coarse-stage window on |r - y1| (what the fine stage must absorb): set below the fine "
+        "stroke to trip before the fine stage reaches its stop; 0 = off",
+        unit="m",
+        lo=0.0,
+    )
     time_s: float = param(
         0.0004,
-        "time |e| must stay beyond the window before the trip (0 = first sample)",
+        "time the error must stay beyond a window before the trip (0 = first sample)",
         unit="s",
         lo=0.0,
         hi=10.0,
@@ -296,6 +305,8 @@ class FollowingErrorMonitor:
         self.limit_m = 0.0  # window at the trip
         self.trips = 0
         self.max_abs_m = 0.0  # largest |e| seen (diagnostics: headroom)
+        self.max_coarse_m = 0.0  # largest |r - y1| seen
+        self._last_c = 0.0
         self._since: int | None = None  # first sample beyond the window of the current run
         self._moved_ns: int | None = None  # last time the reference moved
         self._last_e = 0.0
@@ -311,40 +322,51 @@ class FollowingErrorMonitor:
             return cfg.moving_m
         return cfg.rest_m
 
-    def update(self, t_ns: int, error_m: float, moving: bool) -> MonitorResult:
-        """One sample; see the class doc. A NaN error counts as beyond the window."""
+    def update(
+        self, t_ns: int, error_m: float, moving: bool, coarse_error_m: float = 0.0
+    ) -> MonitorResult:
+        """One sample: end-point error ``e = r - (y1 + y2)`` and coarse error ``r - y1`` [m] at
+        ``t_ns`` [ns]; see the class doc. A NaN error counts as beyond the window."""
+        cfg = self.config
         window = self.window_at(t_ns, moving)
         ae = abs(error_m)
+        ac = abs(coarse_error_m)
         self._last_e = error_m
+        self._last_c = coarse_error_m
         self._last_window = window
         if ae > self.max_abs_m:
             self.max_abs_m = ae
+        if ac > self.max_coarse_m:
+            self.max_coarse_m = ac
         if self.latched:
             return MonitorResult.LATCHED
-        if not self.config.enabled:
+        if not cfg.enabled:
             return MonitorResult.OK
-        if ae <= window:  # NaN is not <= : counts as beyond
+        coarse_bad = cfg.coarse_m > 0.0 and not ac <= cfg.coarse_m
+        if ae <= window and not coarse_bad:  # NaN is not <= : counts as beyond
             self._since = None
             return MonitorResult.OK
         if self._since is None:
             self._since = t_ns
-        if t_ns - self._since >= self.config.time_s * 1e9:
-            self.latched = True
-            self.trips += 1
-            self.value_m = ae
-            self.limit_m = window
+        if t_ns - self._since < cfg.time_s * 1e9:
+            return MonitorResult.BEYOND
+        self.latched = True
+        self.trips += 1
+        if not ae <= window:
+            what, value, limit = "following error |e|", ae, window
             kind = (
-                "following_error.moving_m"
-                if window == self.config.moving_m
-                else ("following_error.rest_m")
+                "following_error.moving_m" if window == cfg.moving_m else "following_error.rest_m"
             )
-            self.reason = (
-                f"following error |e| = {ae:.6g} m beyond {kind} = {window:g} m for "
-                f"{(t_ns - self._since) * 1e-9:.6g} s (following_error.time_s = "
-                f"{self.config.time_s:g} s)"
-            )
-            return MonitorResult.TRIPPED
-        return MonitorResult.BEYOND
+        else:
+            what, value, limit = "coarse following error |r - y1|", ac, cfg.coarse_m
+            kind = "following_error.coarse_m"
+        self.value_m = value
+        self.limit_m = limit
+        self.reason = (
+            f"{what} = {value:.6g} m beyond {kind} = {limit:g} m for "
+            f"{(t_ns - self._since) * 1e-9:.6g} s (following_error.time_s = {cfg.time_s:g} s)"
+        )
+        return MonitorResult.TRIPPED
 
     def reset(self) -> str | None:
         """Release the latch if the last ``|e|`` is within the window; else return why not."""
@@ -354,6 +376,12 @@ class FollowingErrorMonitor:
         if not ae <= self._last_window:
             return (
                 f"following error |e| = {ae:.6g} m still beyond the window {self._last_window:g} m"
+            )
+        c = self.config.coarse_m
+        if c > 0.0 and not abs(self._last_c) <= c:
+            return (
+                f"coarse following error |r - y1| = {abs(self._last_c):.6g} m still beyond "
+                f"following_error.coarse_m = {c:g} m"
             )
         self.latched = False
         self.reason = ""

@@ -264,7 +264,8 @@ def safety_verdict(cfg: SimConfig, data: RunData) -> SafetyVerdict:
             trip = travel.reason(f"measured {which}", value, res)
             t_trip = float(data.t[k])
             break
-        if fe.update(int(t_ns[k]), float(e[k]), bool(moving[k])) is MonitorResult.TRIPPED:
+        res_fe = fe.update(int(t_ns[k]), float(e[k]), bool(moving[k]), float(yr[k] - y1[k]))
+        if res_fe is MonitorResult.TRIPPED:
             trip, t_trip = fe.reason, float(data.t[k])
             break
     max_e = float(np.max(np.abs(e))) if len(e) else 0.0

@@ -271,7 +271,7 @@ class PCSMCControllerNode(Node):
         y1, y2 = sample.positions
         vel = sample.velocities
         t_in = time.monotonic_ns()
-        if self._supervise(sample.stamp_ns, ref.position - (y1 + y2), ref):
+        if self._supervise(sample.stamp_ns, ref.position - (y1 + y2), ref.position - y1, ref):
             return
         if self._held_zero:  # measurements resumed after the watchdog: bumpless restart
             self._held_zero = False
@@ -309,11 +309,11 @@ class PCSMCControllerNode(Node):
                 self._trip("loop_health", self.loop_health.reason)
 
     # -- safety envelope (issue 9) ----------------------------------------------------------
-    def _supervise(self, stamp: int, error_m: float, ref: RefSample) -> bool:
+    def _supervise(self, stamp: int, error_m: float, coarse_m: float, ref: RefSample) -> bool:
         """Following-error check of a state; True when the output is latched at zero (the
         state is answered with a zero command, the controller restarts after ``~/reset``)."""
         moving = ref.velocity != 0.0 or ref.acceleration != 0.0
-        res = self.following.update(stamp, error_m, moving)
+        res = self.following.update(stamp, error_m, moving, coarse_m)
         if res is MonitorResult.TRIPPED:
             self._trip("following_error", self.following.reason)
         if not self.trip_reason:
@@ -473,6 +473,7 @@ class PCSMCControllerNode(Node):
                 "out_of_order_samples": self._samples.out_of_order,
                 "loop_mode": self.cfg.loop_mode,
                 "following_error_max_m": self.following.max_abs_m,
+                "coarse_following_error_max_m": self.following.max_coarse_m,
                 "following_error_moving_m": self.following.config.moving_m,
                 "following_error_rest_m": self.following.config.rest_m,
                 "following_error_trips": self.trips.get("following_error", 0),
