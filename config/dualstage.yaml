@@ -28,6 +28,7 @@
       travel:
         min_m: -0.1  # lower soft travel limit of the coarse stage and the end point; a finite value [m]
         max_m: 0.1  # upper soft travel limit of the coarse stage and the end point; a finite value [m]
+        max_speed_mps: 10.0  # largest plausible measured coarse speed |y1(k) - y1(k-1)| / dt (the reference stays below alpha b1/a1 = 4.6 m/s): beyond it the measurement is not believed (safe stop); a finite value > 0 [m/s]
       following_error:
         moving_m: 0.005  # end-point following-error window while the reference moves (and for settle_s after); a finite value > 0 [m]
         rest_m: 0.0005  # end-point following-error window with the reference at rest (after settle_s); a finite value > 0 [m]
@@ -39,6 +40,11 @@
         window: 500  # sliding window of control periods the fraction is taken over; an integer in [10, 1e+06]
         max_fraction: 0.5  # largest fraction of missed or overrun periods in the window before the trip; a finite value in (0, 1]
         enabled: true  # trip on a broken real-time loop (realtime only); true or false
+      stop:
+        mode: quick_stop  # safe stop: brake the coarse stage and hold the fine stage at neutral, or zero input; one of 'quick_stop', 'zero'
+        coarse_kd: 20.0  # quick stop: coarse brake gain on the coarse velocity; a finite value in [0, 10000] [s/m]
+        fine_kp: 1000.0  # quick stop: fine-stage stiffness toward neutral; a finite value in [0, 1e+07] [1/m]
+        fine_kd: 7.0  # quick stop: fine-stage damping on the fine velocity; a finite value in [0, 10000] [s/m]
       max_samples: 1000000  # largest number of samples of an offline run or a recorded run (duration x rate): memory and time grow with it; an integer in [1, 1e+08]
 
 trajectory_generator:

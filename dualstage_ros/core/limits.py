@@ -44,12 +44,14 @@ __all__ = [
     "LoopHealthMonitor",
     "MonitorResult",
     "ReferenceLimits",
+    "StopConfig",
     "TravelCheck",
     "TravelConfig",
     "TravelLimits",
     "check_work",
     "move_peaks",
     "reference_limits",
+    "stop_input",
 ]
 
 
@@ -66,6 +68,14 @@ class TravelConfig:
     )
     max_m: float = param(
         0.1, "upper soft travel limit of the coarse stage and the end point", unit="m"
+    )
+    max_speed_mps: float = param(
+        10.0,
+        "largest plausible measured coarse speed |y1(k) - y1(k-1)| / dt (the reference stays "
+        "below alpha b1/a1 = 4.6 m/s): beyond it the measurement is not believed (safe stop)",
+        unit="m/s",
+        lo=0.0,
+        lo_open=True,
     )
 
     def __post_init__(self) -> None:
@@ -144,12 +154,59 @@ class LoopHealthConfig:
 
 
 @dataclass(frozen=True)
+class StopConfig:
+    """How a latched safe stop drives the stages (:func:`stop_input`).
+
+    ``quick_stop`` (CiA 402 quick stop): the coarse stage is braked to rest,
+    ``u1 = clip(-coarse_kd v1)``, and the fine stage is brought to its neutral position relative
+    to the carriage and held there, ``u2 = clip(-(fine_kp y2 + fine_kd v2))``; ``zero``: zero
+    input (the stages coast: ``v/a`` further, e.g. 47 mm from 0.1 m/s for the coarse stage, and a
+    moving fine stage coasts into its stop). Discrete-time bound of the brake:
+    ``(a1 + b1 coarse_kd) dt < 2`` and ``sqrt(b2 fine_kp) dt < 1`` (the defaults: 500 Hz and up).
+    """
+
+    mode: str = param(
+        "quick_stop",
+        "safe stop: brake the coarse stage and hold the fine stage at neutral, or zero input",
+        choices=("quick_stop", "zero"),
+    )
+    coarse_kd: float = param(
+        20.0, "quick stop: coarse brake gain on the coarse velocity", unit="s/m", lo=0.0, hi=1e4
+    )
+    fine_kp: float = param(
+        1000.0, "quick stop: fine-stage stiffness toward neutral", unit="1/m", lo=0.0, hi=1e7
+    )
+    fine_kd: float = param(
+        7.0, "quick stop: fine-stage damping on the fine velocity", unit="s/m", lo=0.0, hi=1e4
+    )
+
+    def __post_init__(self) -> None:
+        validate(self, "stop.")
+
+
+def stop_input(
+    cfg: StopConfig, v1: float, y2: float, v2: float, limit: float = 1.0
+) -> tuple[float, float]:
+    """Input ``(u1, u2)`` of a latched safe stop (:class:`StopConfig`) from the measured coarse
+    velocity ``v1`` [m/s] and fine position / velocity ``y2`` [m], ``v2`` [m/s] (relative to the
+    carriage), each clipped to ``+-limit``. NaN measurements give zero input."""
+    if cfg.mode == "zero":
+        return 0.0, 0.0
+    u1 = -cfg.coarse_kd * v1
+    u2 = -(cfg.fine_kp * y2 + cfg.fine_kd * v2)
+    u1 = 0.0 if u1 != u1 else max(-limit, min(limit, u1))
+    u2 = 0.0 if u2 != u2 else max(-limit, min(limit, u2))
+    return u1, u2
+
+
+@dataclass(frozen=True)
 class LimitsConfig:
     """The motion safety envelope (``limits.*`` of every node, ``/**`` in the YAML)."""
 
     travel: TravelConfig = field(default_factory=TravelConfig)
     following_error: FollowingErrorConfig = field(default_factory=FollowingErrorConfig)
     loop_health: LoopHealthConfig = field(default_factory=LoopHealthConfig)
+    stop: StopConfig = field(default_factory=StopConfig)
     max_samples: int = param(
         1_000_000,
         "largest number of samples of an offline run or a recorded run (duration x rate): "
@@ -171,6 +228,7 @@ class TravelCheck(Enum):
 
     OK = "ok"
     NOT_FINITE = "not finite"
+    OVERSPEED = "beyond the speed limit"
     BELOW_MIN = "below the lower travel limit"
     ABOVE_MAX = "above the upper travel limit"
 
@@ -211,6 +269,19 @@ class TravelLimits:
             if not res.ok:
                 return res, which, float(value)
         return TravelCheck.OK, "", 0.0
+
+    def check_speed(self, dy1_m: float, dt_s: float) -> str:
+        """``""`` if ``|dy1| / dt <= max_speed_mps``, else the reason (a position jump or a
+        runaway the loop cannot have commanded)."""
+        if dt_s <= 0.0:
+            return ""
+        speed = abs(dy1_m) / dt_s
+        if speed <= self.config.max_speed_mps:
+            return ""
+        return (
+            f"measured coarse speed {speed:.6g} m/s beyond travel.max_speed_mps = "
+            f"{self.config.max_speed_mps:g} m/s (position step {dy1_m:.6g} m in {dt_s:.6g} s)"
+        )
 
     def reason(self, what: str, value: float, result: TravelCheck) -> str:
         """Text naming the quantity, its value and the limit, e.g.

@@ -60,7 +60,13 @@ from ..core.controller import (
     check_stability,
 )
 from ..core.errors import DualStageError
-from ..core.limits import FollowingErrorMonitor, LimitsConfig, LoopHealthMonitor, MonitorResult
+from ..core.limits import (
+    FollowingErrorMonitor,
+    LimitsConfig,
+    LoopHealthMonitor,
+    MonitorResult,
+    stop_input,
+)
 from ..core.model import DualStageModel
 from ..core.safety import MeasurementCheck, SampleCounter, Watchdog, check_measurement
 from ..core.simulate import period_ns
@@ -221,6 +227,7 @@ class PCSMCControllerNode(Node):
         self.trip_reason = ""
         self.trips: dict[str, int] = {}
         self._lost_seen = 0
+        self._prev_sample: Any = None
         self.create_service(Trigger, "~/reset", self._on_reset)
         self._diag = DiagnosticsPublisher(self, self._collect_diagnostics)
 
@@ -271,7 +278,7 @@ class PCSMCControllerNode(Node):
         y1, y2 = sample.positions
         vel = sample.velocities
         t_in = time.monotonic_ns()
-        if self._supervise(sample.stamp_ns, ref.position - (y1 + y2), ref.position - y1, ref):
+        if self._supervise(sample, ref):
             return
         if self._held_zero:  # measurements resumed after the watchdog: bumpless restart
             self._held_zero = False
@@ -309,16 +316,28 @@ class PCSMCControllerNode(Node):
                 self._trip("loop_health", self.loop_health.reason)
 
     # -- safety envelope (issue 9) ----------------------------------------------------------
-    def _supervise(self, stamp: int, error_m: float, coarse_m: float, ref: RefSample) -> bool:
-        """Following-error check of a state; True when the output is latched at zero (the
-        state is answered with a zero command, the controller restarts after ``~/reset``)."""
+    def _supervise(self, sample: Any, ref: RefSample) -> bool:
+        """Following-error check of a state; True when a safe stop is latched: the state is
+        answered with the stop input of ``limits.stop`` (quick stop: brake the coarse stage,
+        hold the fine stage at neutral; or zero), the controller restarts after ``~/reset``."""
+        y1, y2 = sample.positions
+        stamp = sample.stamp_ns
         moving = ref.velocity != 0.0 or ref.acceleration != 0.0
-        res = self.following.update(stamp, error_m, moving, coarse_m)
+        res = self.following.update(stamp, ref.position - (y1 + y2), moving, ref.position - y1)
         if res is MonitorResult.TRIPPED:
             self._trip("following_error", self.following.reason)
+        prev, self._prev_sample = self._prev_sample, sample
         if not self.trip_reason:
             return False
-        self._publish(0.0, 0.0, stamp, None)
+        vel = sample.velocities
+        if vel is None:  # position-only: velocities from the last two states
+            dt = (stamp - prev.stamp_ns) * 1e-9 if prev is not None else 0.0
+            if dt <= 0.0:
+                vel = (0.0, 0.0)
+            else:
+                vel = ((y1 - prev.positions[0]) / dt, (y2 - prev.positions[1]) / dt)
+        u1, u2 = stop_input(self.cfg.limits.stop, vel[0], y2, vel[1])
+        self._publish(u1, u2, stamp, None)
         return True
 
     def _trip(self, kind: str, reason: str) -> None:

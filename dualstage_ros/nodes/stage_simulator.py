@@ -59,7 +59,13 @@ from ..conversions import (
     make_joint_states,
 )
 from ..core.errors import ConfigurationError, DualStageError
-from ..core.limits import LimitsConfig, LoopHealthMonitor, MonitorResult, TravelLimits
+from ..core.limits import (
+    LimitsConfig,
+    LoopHealthMonitor,
+    MonitorResult,
+    TravelLimits,
+    stop_input,
+)
 from ..core.safety import (
     CommandCheck,
     EStopLatch,
@@ -497,7 +503,7 @@ class StageSimulator(LifecycleNode):
             u1 = u2 = 0.0
         if self.estop.active:
             self.estop_ignored += 1
-            u1 = u2 = 0.0
+            u1, u2 = self._stop_input()
         elif u2 != 0.0 and self._stroke is not None:
             u2 = self._clip_fine(u2)
         if self.lockstep:
@@ -585,7 +591,10 @@ class StageSimulator(LifecycleNode):
         expired = self._watchdog.expired(now) and self._pub_stamp >= 0
         pns = self.cfg.period_ns
         if drv.simulated:
-            u1, u2 = (0.0, 0.0) if expired or self.estop.active else self._u
+            if self.estop.active:
+                u1, u2 = self._stop_input()
+            else:
+                u1, u2 = (0.0, 0.0) if expired else self._u
             if u2 != 0.0 and self._stroke is not None:
                 u2 = self._clip_fine(u2)
             # simulated time follows the wall clock: a late tick integrates every period that
@@ -600,7 +609,7 @@ class StageSimulator(LifecycleNode):
                     self.overruns += n - 1
                 self._loop_health(int(missed) + n - 1, n)
                 if self.estop.active:
-                    u1 = u2 = 0.0
+                    u1, u2 = self._stop_input()
                 drv.write(u1, u2)
                 for _ in range(n):
                     drv.advance(pns)
@@ -608,7 +617,9 @@ class StageSimulator(LifecycleNode):
         else:
             if self._pub_stamp >= 0:
                 self._loop_health(int(missed), 1)
-            if expired or self.estop.active:
+            if self.estop.active and self._stopping:
+                drv.write(*self._stop_input())
+            elif expired or self.estop.active:
                 drv.stop()
         sample = drv.read()
         self._sample = sample
@@ -667,6 +678,13 @@ class StageSimulator(LifecycleNode):
             self.travel.min_m <= y1 + y2 <= self.travel.max_m
         ):
             self._travel_trip(y1, y2)
+        prev = self._prev_meas
+        if prev is not None and not self.estop.active:
+            why = self.travel.check_speed(y1 - prev[1], (sample.stamp_ns - prev[0]) * 1e-9)
+            if why:
+                self._safe_stop("travel", why)
+        self._prev_meas_old = prev
+        self._prev_meas = (sample.stamp_ns, y1, y2)
         self.sampled += 1
         a = sample.applied
         if abs(a[0]) >= 1.0 or abs(a[1]) >= 1.0:
@@ -696,13 +714,37 @@ class StageSimulator(LifecycleNode):
                 self.loop_health.latched, self.loop_health.reason = True, old.reason
         if not hasattr(self, "trips"):
             self.trips: dict[str, int] = {}
+            self._prev_meas: tuple[int, float, float] | None = None
+            self._prev_meas_old: tuple[int, float, float] | None = None
+            self._stopping = False  # the safe stop in progress is a quick stop (module doc)
+
+    def _stop_input(self) -> tuple[float, float]:
+        """Input while latched: the quick stop of ``limits.stop`` from the last sample (braking
+        the coarse stage, the fine stage held at neutral), or zero."""
+        if not self._stopping:
+            return 0.0, 0.0
+        s = self._sample
+        vel = s.velocities
+        if vel is None:  # position-only driver: velocities from the last two samples
+            prev = self._prev_meas_old
+            if prev is None or s.stamp_ns <= prev[0]:
+                return 0.0, 0.0
+            dt = (s.stamp_ns - prev[0]) * 1e-9
+            vel = ((s.positions[0] - prev[1]) / dt, (s.positions[1] - prev[2]) / dt)
+        return stop_input(
+            self.cfg.limits.stop, vel[0], s.positions[1], vel[1], self.cfg.safety.command_limit
+        )
 
     def _safe_stop(self, kind: str, reason: str) -> None:
-        """Latch the e-stop with ``reason``: zero input now (driver.stop), counted per kind."""
+        """Latch the e-stop with ``reason``: zero input now (driver.stop), then the quick stop of
+        ``limits.stop`` while latched (travel); counted per kind."""
         new = self.estop.trip(reason)
         self._u = (0.0, 0.0)
         if self.driver is not None:
             self.driver.stop()
+        if new:
+            # a broken loop (loop health) cannot be trusted to brake: zero input
+            self._stopping = kind == "travel"
         if new:
             self.trips[kind] = self.trips.get(kind, 0) + 1
             self.get_logger().error(f"SAFE STOP ({kind}): {reason}; latched until ~/reset")
@@ -750,6 +792,7 @@ class StageSimulator(LifecycleNode):
             response.message = f"reset refused: {why}"
             return response
         was = self.estop.reset()
+        self._stopping = False
         if was:
             self.get_logger().warning("emergency stop released by ~/reset")
         response.success = True

@@ -1,0 +1,245 @@
+"""The motion safety envelope over real DDS: the three real nodes in realtime mode (500 Hz).
+
+- A hostile goal publisher (1e9, -1e9, beyond the travel by 0.1 um, NaN): every goal refused
+  before planning, counted on /diagnostics; nothing moves; a target set as a parameter is
+  refused too; a valid goal afterwards is reached.
+- A driver whose reported coarse position drifts away: the stage latches a safe stop within 3
+  control periods of the first sample outside the travel; ~/reset is refused while outside.
+- A plant whose coarse gain is a tenth of the nominal one (the loop cannot follow): the
+  controller's following-error trip latches zero commands before the fine stage reaches its stop.
+- An overloaded loop (the driver's read takes 3.5 periods): the stage's loop-health trip holds a
+  safe stop and says so; ~/reset is refused until a healthy window has passed, then accepted.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from conftest import ros_env
+from fixtures.faults import CONTROLLER_500HZ, FIXTURES, Probe, node_argv
+
+from dualstage_ros.launcher import Supervisor
+
+pytestmark = [pytest.mark.dds, pytest.mark.timeout(180)]
+
+DOMAIN = 83
+RATE = 500.0
+RT = "rt_priority:=20"
+STROKE = 0.0005
+TRAVEL = 0.1
+
+
+@pytest.fixture
+def env(tmp_path: Path) -> Iterator[tuple[Supervisor, Probe, Path]]:
+    with (
+        Supervisor(tmp_path / "logs", env=ros_env(DOMAIN, PYTHONPATH=str(FIXTURES))) as sup,
+        Probe(DOMAIN) as probe,
+    ):
+        try:
+            yield sup, probe, tmp_path
+        finally:
+            for child in sup:
+                print(f"--- {child.name} ---\n{child.log_tail(15)}")
+
+
+def _start(
+    sup: Supervisor,
+    work: Path,
+    stage: tuple[str, ...] = (),
+    traj: tuple[str, ...] = (),
+    ctrl: tuple[str, ...] = (),
+) -> None:
+    sup.start(
+        "pcsmc_controller",
+        node_argv("pcsmc_controller", *CONTROLLER_500HZ, RT, *ctrl, rate=RATE, workdir=work),
+    )
+    sup.start(
+        "trajectory_generator",
+        node_argv("trajectory_generator", "targets_m:=[0.0]", RT, *traj, rate=RATE, workdir=work),
+    )
+    sup.start(
+        "stage_simulator",
+        node_argv(
+            "stage_simulator", "perturbation.enabled:=false", RT, *stage, rate=RATE, workdir=work
+        ),
+    )
+
+
+def _running(probe: Probe) -> object:
+    from std_msgs.msg import Float64
+
+    goal = probe.publisher(Float64, "goal")
+    probe.spin_until(lambda: len(probe.states) > 50, 60.0, "the running loop")
+    probe.spin_until(lambda: goal.get_subscription_count() >= 1, 10.0, "goal subscriber")  # type: ignore[attr-defined]
+    probe.spin_for(0.3)
+    return goal
+
+
+def _diag(probe: Probe, node: str, key: str) -> str:
+    return probe.diag_values(node).get(key, "")
+
+
+def _level(probe: Probe, node: str) -> int:
+    got = probe.diagnostics.get(node)
+    return int.from_bytes(got[-1].level, "little") if got else -1  # type: ignore[attr-defined]
+
+
+def _set_param(probe: Probe, node: str, name: str, value: object) -> object:
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
+
+    client = AsyncParameterClient(probe.node, node)
+    assert client.wait_for_services(timeout_sec=10.0)
+    fut = client.set_parameters([Parameter(name, value=value)])
+    probe.spin_until(fut.done, 10.0, f"set_parameters on {node}")
+    return fut.result().results[0]  # type: ignore[union-attr]
+
+
+def _fine_stop(probe: Probe, upto: int | None = None) -> float:
+    """max |y2| / stroke over the states seen (up to index ``upto``)."""
+    states = probe.states[:upto]
+    return max(abs(s[1][1]) for s in states) / STROKE
+
+
+def test_hostile_goals_refused_before_planning(env: tuple[Supervisor, Probe, Path]) -> None:
+    sup, probe, work = env
+    _start(sup, work)
+    goal = _running(probe)
+    from std_msgs.msg import Float64
+
+    n0 = len(probe.references)
+    hostile = (1e9, -1e9, TRAVEL + 1e-7, -TRAVEL - 1e-7, 0.5)
+    for g in (*hostile, math.nan):
+        goal.publish(Float64(data=g))  # type: ignore[attr-defined]
+    probe.spin_until(
+        lambda: _diag(probe, "/trajectory_generator", "goals_refused_travel") == str(len(hostile)),
+        10.0,
+        "the refusals counted on /diagnostics",
+    )
+    probe.spin_for(0.3)
+    assert _diag(probe, "/trajectory_generator", "goals_refused") == str(len(hostile) + 1)
+    assert _diag(probe, "/trajectory_generator", "goals_accepted") == "0"
+    # nothing was planned: the reference rests at 0 and the stage did not move
+    assert all(r[1] == 0.0 and r[2] == 0.0 for r in probe.references[n0:])
+    assert max(abs(s[1][0]) for s in probe.states) < 1e-6
+    log = sup["trajectory_generator"].log_tail(40)
+    assert "goal refused before planning: goal 1e+09 m above the upper travel limit" in log
+    assert "travel.max_m = 0.1 m" in log and "travel.min_m = -0.1 m" in log
+    # a target set as a parameter is refused with the reason, the plan unchanged
+    res = _set_param(probe, "trajectory_generator", "targets_m", [0.0, 0.5])
+    assert not res.successful and "0.5 m above the upper travel limit" in res.reason  # type: ignore[attr-defined]
+    # a valid goal is still accepted and reached (the loop is not stopped by refusals)
+    goal.publish(Float64(data=0.02))  # type: ignore[attr-defined]
+    end = time.monotonic() + 10.0
+    while abs(sum(probe.states[-1][1]) - 0.02) > 5e-5 and time.monotonic() < end:
+        probe.spin_for(0.1)
+    assert abs(sum(probe.states[-1][1]) - 0.02) < 5e-5
+    assert max(abs(s[1][0]) for s in probe.states) <= TRAVEL
+    assert _fine_stop(probe) < 1.0
+    assert _diag(probe, "/stage_simulator", "estop") == ""
+
+
+def test_drifting_driver_latches_a_safe_stop_at_once(
+    env: tuple[Supervisor, Probe, Path],
+) -> None:
+    sup, probe, work = env
+    _start(sup, work, stage=("driver:=safety_drivers:DriftingStage",))
+    probe.spin_until(
+        lambda: any(s[1][0] > TRAVEL for s in probe.states), 60.0, "the drift out of the travel"
+    )
+    probe.spin_for(0.5)
+    sup.check()
+    # the first drifted sample (a 50 mm step in one period: 25 m/s) latches the safe stop: from
+    # the next period on the stage applies its quick stop (the stage was at rest: |u| stays
+    # small), never the controller's reaction to the jump (saturated), and holds it
+    n_jump = next(i for i, s in enumerate(probe.states) if s[1][0] > 0.01)
+    after = probe.efforts[n_jump + 1 :]
+    assert len(after) > 100
+    assert max(max(abs(u1), abs(u2)) for u1, u2 in after) < 0.05, after[:5]
+    probe.spin_until(lambda: _diag(probe, "/stage_simulator", "estop") != "", 5.0, "diagnostics")
+    reason = _diag(probe, "/stage_simulator", "estop")
+    assert "measured coarse speed" in reason and "travel.max_speed_mps = 10 m/s" in reason, reason
+    assert _level(probe, "/stage_simulator") == 2  # ERROR
+    assert _diag(probe, "/stage_simulator", "travel_trips") == "1"
+    # the reported position is outside the travel now: reset refused, naming why
+    res = probe.call_trigger("/stage_simulator/reset")
+    assert not res.success and "cause persists" in res.message, res.message  # type: ignore[attr-defined]
+    assert "above the upper travel limit travel.max_m = 0.1 m" in res.message  # type: ignore[attr-defined]
+    # the fine stage (its own sensor, not drifted) never reached its stop and is held at neutral
+    assert _fine_stop(probe) < 0.1
+    assert abs(probe.states[-1][1][1]) < 1e-6
+
+
+def test_plant_that_cannot_follow_trips_the_following_error(
+    env: tuple[Supervisor, Probe, Path],
+) -> None:
+    sup, probe, work = env
+    coarse_window = 0.8 * STROKE
+    _start(
+        sup,
+        work,
+        stage=("coarse.b:=1.093",),  # a tenth of the nominal 10.93 m/s^2
+        traj=("outage_periods:=10",),
+        ctrl=(f"limits.following_error.coarse_m:={coarse_window}",),
+    )
+    goal = _running(probe)
+    from std_msgs.msg import Float64
+
+    goal.publish(Float64(data=0.02))  # type: ignore[attr-defined]
+    probe.spin_until(
+        lambda: _diag(probe, "/pcsmc_controller", "estop") != "", 10.0, "the following-error trip"
+    )
+    probe.spin_for(0.5)
+    sup.check()
+    reason = _diag(probe, "/pcsmc_controller", "estop")
+    assert "coarse following error |r - y1|" in reason, reason
+    assert "following_error.coarse_m = 0.0004 m" in reason, reason
+    assert _level(probe, "/pcsmc_controller") == 2
+    # the quick stop: the coarse stage braked to rest, the fine stage never reached its stop and
+    # is held at neutral, nothing beyond the travel
+    probe.spin_for(0.5)
+    last = probe.states[-1]
+    assert abs(last[2][0]) < 1e-3, last  # coarse velocity [m/s]
+    assert abs(last[1][1]) < 1e-5, last  # fine position [m]
+    assert _fine_stop(probe) < 1.0
+    assert all(abs(s[1][0]) <= TRAVEL for s in probe.states)
+    # the reference follows the measured state while no controller steps come (outage): the
+    # cause is gone and ~/reset releases the stop; it says why when it refuses
+    res = probe.call_trigger("/pcsmc_controller/reset")
+    if not res.success:  # type: ignore[attr-defined]
+        assert "cause persists" in res.message, res.message  # type: ignore[attr-defined]
+        probe.spin_for(1.0)
+        res = probe.call_trigger("/pcsmc_controller/reset")
+    assert res.success, res.message  # type: ignore[attr-defined]
+
+
+def test_overloaded_loop_trips_loop_health(env: tuple[Supervisor, Probe, Path]) -> None:
+    sup, probe, work = env
+    _start(sup, work, stage=("driver:=safety_drivers:SlowStage",))
+    probe.spin_until(
+        lambda: "loop health" in _diag(probe, "/stage_simulator", "estop"),
+        60.0,
+        "the loop-health trip",
+    )
+    sup.check()
+    reason = _diag(probe, "/stage_simulator", "estop")
+    assert "loop_health.max_fraction = 0.5" in reason and "missed or overrun" in reason, reason
+    assert _level(probe, "/stage_simulator") == 2
+    n_diag = len(probe.states)
+    probe.spin_for(0.3)
+    assert all(e == (0.0, 0.0) for e in probe.efforts[n_diag:])  # safe stop held
+    res = probe.call_trigger("/stage_simulator/reset")
+    assert not res.success and "cause persists: loop health" in res.message, res.message  # type: ignore[attr-defined]
+    # the overload ends (driver step 1500); after a full healthy window reset is accepted
+    end = time.monotonic() + 30.0
+    while time.monotonic() < end:
+        probe.spin_for(0.5)
+        res = probe.call_trigger("/stage_simulator/reset")
+        if res.success:  # type: ignore[attr-defined]
+            break
+    assert res.success, res.message  # type: ignore[attr-defined]
+    assert _fine_stop(probe) < 1.0
