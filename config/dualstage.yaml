@@ -28,6 +28,7 @@
       travel:
         min_m: -0.1  # lower soft travel limit of the coarse stage and the end point; a finite value [m]
         max_m: 0.1  # upper soft travel limit of the coarse stage and the end point; a finite value [m]
+        margin_m: 0.001  # tolerance of the measured-position check beyond the limits (the coarse stage sits up to the fine stroke off the end point, and may overshoot a target on the limit); a finite value in [0, 1] [m]
         max_speed_mps: 10.0  # largest plausible measured coarse speed |y1(k) - y1(k-1)| / dt (the reference stays below alpha b1/a1 = 4.6 m/s): beyond it the measurement is not believed (safe stop); a finite value > 0 [m/s]
       following_error:
         moving_m: 0.005  # end-point following-error window while the reference moves (and for settle_s after); a finite value > 0 [m]

@@ -66,14 +66,28 @@ def test_travel_check_results_and_reason() -> None:
 
 
 def test_travel_check_position_coarse_and_end_point() -> None:
-    lim = TravelLimits()
+    lim = TravelLimits(TravelConfig(margin_m=0.001))
     assert lim.check_position(0.05, 0.0004)[0] is TravelCheck.OK
-    res, which, value = lim.check_position(0.1001, -0.0004)  # coarse out, end point in
+    # within the margin: a target on the limit, the coarse stage off it by the fine stroke
+    assert lim.check_position(0.1005, -0.0005)[0] is TravelCheck.OK and lim.inside(0.1005, -5e-4)
+    res, which, value = lim.check_position(0.1011, -0.0004)  # coarse out, end point in
     assert (res, which) == (TravelCheck.ABOVE_MAX, "coarse position")
-    assert value == 0.1001
-    res, which, value = lim.check_position(0.0999, 0.0004)  # coarse in, end point out
+    assert value == 0.1011 and not lim.inside(0.1011, -0.0004)
+    res, which, value = lim.check_position(0.1009, 0.0004)  # coarse in, end point out
     assert (res, which) == (TravelCheck.ABOVE_MAX, "end point")
-    assert_allclose(value, 0.1003)
+    assert_allclose(value, 0.1013)
+    res, which, _ = lim.check_position(-0.2, 0.0)
+    assert res is TravelCheck.BELOW_MIN
+    assert "(+- travel.margin_m = 0.001 m)" in lim.reason("measured coarse position", -0.2, res)
+    assert lim.check_position(math.nan, 0.0)[0] is TravelCheck.NOT_FINITE
+
+
+def test_full_travel_move_does_not_trip() -> None:
+    # a move from limit to limit overshoots the limit by < 1 um (coarse); inside the margin
+    cfg = SimConfig(trajectory=TrajectoryConfig(start_position_m=0.0, targets_m=(0.1, -0.1)))
+    data = simulate(cfg)
+    assert max(data.y1) > 0.1  # it does overshoot the target limit
+    assert safety_verdict(cfg, data).trip == ""
 
 
 # -- reference limits -------------------------------------------------------------------------

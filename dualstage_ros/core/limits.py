@@ -69,6 +69,14 @@ class TravelConfig:
     max_m: float = param(
         0.1, "upper soft travel limit of the coarse stage and the end point", unit="m"
     )
+    margin_m: float = param(
+        0.001,
+        "tolerance of the measured-position check beyond the limits (the coarse stage sits up to "
+        "the fine stroke off the end point, and may overshoot a target on the limit)",
+        unit="m",
+        lo=0.0,
+        hi=1.0,
+    )
     max_speed_mps: float = param(
         10.0,
         "largest plausible measured coarse speed |y1(k) - y1(k-1)| / dt (the reference stays "
@@ -259,16 +267,29 @@ class TravelLimits:
     check_target = check
 
     def check_position(self, y1_m: float, y2_m: float) -> tuple[TravelCheck, str, float]:
-        """A measured state: the coarse position ``y1`` and the end point ``y1 + y2`` [m].
+        """A measured state: the coarse position ``y1`` and the end point ``y1 + y2`` [m] within
+        ``[min_m - margin_m, max_m + margin_m]``.
 
         Returns ``(result, which, value)``: ``which`` is ``"coarse position"`` or
-        ``"end point"``, the first one outside (``value`` its position), or ``("ok", ...)``.
+        ``"end point"``, the first one outside (``value`` its position), or ``(OK, "", 0)``.
         """
+        lo = self.min_m - self.config.margin_m
+        hi = self.max_m + self.config.margin_m
         for which, value in (("coarse position", y1_m), ("end point", y1_m + y2_m)):
-            res = self.check(value)
-            if not res.ok:
-                return res, which, float(value)
+            p = float(value)
+            if not math.isfinite(p):
+                return TravelCheck.NOT_FINITE, which, p
+            if p < lo:
+                return TravelCheck.BELOW_MIN, which, p
+            if p > hi:
+                return TravelCheck.ABOVE_MAX, which, p
         return TravelCheck.OK, "", 0.0
+
+    def inside(self, y1_m: float, y2_m: float) -> bool:
+        """Fast path of :meth:`check_position` (the stage host calls it for every sample)."""
+        lo = self.min_m - self.config.margin_m
+        hi = self.max_m + self.config.margin_m
+        return lo <= y1_m <= hi and lo <= y1_m + y2_m <= hi
 
     def check_speed(self, dy1_m: float, dt_s: float) -> str:
         """``""`` if ``|dy1| / dt <= max_speed_mps``, else the reason (a position jump or a
@@ -290,7 +311,10 @@ class TravelLimits:
             return f"{what} {value!r} is not finite"
         limit = "travel.max_m" if result is TravelCheck.ABOVE_MAX else "travel.min_m"
         lim = self.max_m if result is TravelCheck.ABOVE_MAX else self.min_m
-        return f"{what} {value:.9g} m {result.value} {limit} = {lim:g} m"
+        text = f"{what} {value:.9g} m {result.value} {limit} = {lim:g} m"
+        if what.startswith("measured"):
+            text += f" (+- travel.margin_m = {self.config.margin_m:g} m)"
+        return text
 
     def require(self, what: str, value: float) -> None:
         """Raise :class:`ConfigurationError` with :meth:`reason` if ``value`` is outside."""

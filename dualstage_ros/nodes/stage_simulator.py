@@ -674,9 +674,7 @@ class StageSimulator(LifecycleNode):
     def _account(self, sample: Any) -> None:
         """Saturation and fine-stroke statistics of a published sample; travel check (issue 9)."""
         y1, y2 = sample.positions
-        if not (self.travel.min_m <= y1 <= self.travel.max_m) or not (
-            self.travel.min_m <= y1 + y2 <= self.travel.max_m
-        ):
+        if not self.travel.inside(y1, y2):
             self._travel_trip(y1, y2)
         prev = self._prev_meas
         if prev is not None and not self.estop.active:
