@@ -46,7 +46,8 @@
         coarse_kd: 20.0  # quick stop: coarse brake gain on the coarse velocity; a finite value in [0, 10000] [s/m]
         fine_kp: 1000.0  # quick stop: fine-stage stiffness toward neutral; a finite value in [0, 1e+07] [1/m]
         fine_kd: 7.0  # quick stop: fine-stage damping on the fine velocity; a finite value in [0, 10000] [s/m]
-      max_samples: 1000000  # largest number of samples of an offline run or a recorded run (duration x rate): memory and time grow with it; an integer in [1, 1e+08]
+      max_samples: 1000000  # largest number of samples (duration x rate; x plants for a sweep) of an offline run (simulate, sweep: ~1 kB each in memory); an integer in [1, 1e+08]
+      max_recorded_samples: 20000000  # largest number of samples of a recorded run (dualstage run: the bag streams to disk, the report loads ~0.2 kB per sample); an integer in [1, 1e+09]
 
 trajectory_generator:
   ros__parameters:

@@ -37,6 +37,10 @@ def stage(tmp_path: Path) -> Iterator[tuple[Supervisor, Probe]]:
                 "perturbation.enabled:=false",
                 "watchdog_periods:=3",
                 "wait_for_peers:=false",
+                # the probe drives the stage open loop (u1 = 0.2 for seconds): a travel far
+                # beyond that, so the envelope (test_dds_safety.py) stays out of these checks
+                "limits.travel.min_m:=-100.0",
+                "limits.travel.max_m:=100.0",
                 rate=RATE,
             ),
         )

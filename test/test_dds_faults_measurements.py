@@ -32,7 +32,15 @@ def controller(tmp_path: Path) -> Iterator[tuple[Supervisor, Probe]]:
     with Supervisor(tmp_path / "logs", env=ros_env(DOMAIN)) as sup:
         sup.start(
             "pcsmc_controller",
-            node_argv("pcsmc_controller", *CONTROLLER_1KHZ, "watchdog_periods:=50", rate=RATE),
+            node_argv(
+                "pcsmc_controller",
+                *CONTROLLER_1KHZ,
+                "watchdog_periods:=50",
+                # the probe's stage sits 1 mm off the reference at rest by construction: beyond
+                # the following-error rest window (test_dds_safety.py tests that trip)
+                "limits.following_error.enabled:=false",
+                rate=RATE,
+            ),
         )
         with Probe(DOMAIN) as probe:
             try:

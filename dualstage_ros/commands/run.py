@@ -155,9 +155,9 @@ def _resolved_duration(cfg: Any) -> tuple[float, tuple[float, ...]]:
     duration = float(cfg.duration_s) if cfg.duration_s > 0.0 else float(gen.end_time + cfg.tail_s)
     # bounded work: the bag, the metrics and the plots grow with the samples
     check_work(
-        f"run of {duration:.6g} s at {cfg.control_rate_hz:g} Hz",
+        f"recorded run of {duration:.6g} s at {cfg.control_rate_hz:g} Hz",
         duration * cfg.control_rate_hz + 1,
-        cfg.limits.max_samples,
+        cfg.limits.max_recorded_samples,
     )
     return duration, starts
 
@@ -669,6 +669,9 @@ def report(plan: RunPlan) -> dict[str, Any] | None:
 
     data = load_run(plan.bag_dir)
     metrics: dict[str, Any] = compute_metrics(data, plan.cfg.settle_tolerance_m).to_dict()
+    from ..core.simulate import safety_report
+
+    metrics.update(safety_report(plan.cfg, data))  # the same keys as `dualstage simulate`
     plot_run(data, plan.out_dir, title=_title(plan))
     return metrics
 

@@ -133,7 +133,7 @@ def run(args: argparse.Namespace) -> int:
     """Entry point of ``dualstage simulate``."""
     from ..config import load_sim_config
     from ..core.metrics import compute_metrics
-    from ..core.simulate import safety_verdict, simulate
+    from ..core.simulate import safety_report, simulate
 
     base = load_sim_config(args.config)
     cfg = apply_flags(base, args)
@@ -155,16 +155,7 @@ def run(args: argparse.Namespace) -> int:
         return 0
     data = simulate(cfg)
     metrics = compute_metrics(data, cfg.settle_tolerance_m).to_dict()
-    verdict = safety_verdict(cfg, data)  # would the nodes' safety envelope have tripped?
-    metrics.update(verdict.to_dict())
-    for key in (
-        "ref_peak_velocity_mps",
-        "ref_peak_acceleration_mps2",
-        "ref_velocity_bound_mps",
-        "ref_acceleration_bound_mps2",
-    ):
-        if key in data.info:
-            metrics[key] = data.info[key]
+    metrics.update(safety_report(cfg, data))  # would the nodes' envelope have tripped?
     if args.plot:
         from ..plots import plot_run
 

@@ -217,10 +217,17 @@ class LimitsConfig:
     stop: StopConfig = field(default_factory=StopConfig)
     max_samples: int = param(
         1_000_000,
-        "largest number of samples of an offline run or a recorded run (duration x rate): "
-        "memory and time grow with it",
+        "largest number of samples (duration x rate; x plants for a sweep) of an offline run "
+        "(simulate, sweep: ~1 kB each in memory)",
         lo=1,
         hi=100_000_000,
+    )
+    max_recorded_samples: int = param(
+        20_000_000,
+        "largest number of samples of a recorded run (dualstage run: the bag streams to disk, "
+        "the report loads ~0.2 kB per sample)",
+        lo=1,
+        hi=1_000_000_000,
     )
 
     def __post_init__(self) -> None:

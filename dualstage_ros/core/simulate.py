@@ -50,6 +50,7 @@ __all__ = [
     "SafetyVerdict",
     "SimConfig",
     "period_ns",
+    "safety_report",
     "safety_verdict",
     "sample_count",
     "simulate",
@@ -271,3 +272,18 @@ def safety_verdict(cfg: SimConfig, data: RunData) -> SafetyVerdict:
     max_e = float(np.max(np.abs(e))) if len(e) else 0.0
     fcfg = cfg.limits.following_error
     return SafetyVerdict(trip, t_trip, max_e, fcfg.moving_m, fcfg.rest_m)
+
+
+def safety_report(cfg: SimConfig, data: RunData) -> dict[str, object]:
+    """The safety keys of a run's result (``dualstage simulate`` and ``dualstage run``): the
+    :func:`safety_verdict` of ``data`` and the reference limits of ``cfg``'s plan (bounds
+    ``alpha b / a``, ``2 alpha b`` and the peaks of its moves)."""
+    out = safety_verdict(cfg, data).to_dict()
+    lim = reference_limits(cfg.nominal.coarse, cfg.trajectory.alpha)
+    gen = ReferenceGenerator(cfg.nominal.coarse, cfg.trajectory, t0=0.0)
+    peaks = [move_peaks(s) for s in gen.segments]
+    out["ref_velocity_bound_mps"] = lim.max_velocity_mps
+    out["ref_acceleration_bound_mps2"] = lim.max_acceleration_mps2
+    out["ref_peak_velocity_mps"] = max((p[0] for p in peaks), default=0.0)
+    out["ref_peak_acceleration_mps2"] = max((p[1] for p in peaks), default=0.0)
+    return out

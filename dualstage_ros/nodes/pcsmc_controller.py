@@ -308,9 +308,12 @@ class PCSMCControllerNode(Node):
         if not self.lockstep:
             # loop health: a step longer than a period is an overrun; each state lost since the
             # last step (a gap in the stamps) a missed period
+            # (a gap longer than the watchdog is an outage, handled by the watchdog: not counted)
             lost = self._samples.lost
-            gap = min(lost - self._lost_seen, 1000)
+            gap = lost - self._lost_seen
             self._lost_seen = lost
+            if gap >= self.cfg.watchdog_periods:
+                gap = 0
             bad = int(t_out - t_in > self.cfg.period_ns) + gap
             if self.loop_health.update(bad, 1 + gap) is MonitorResult.TRIPPED:
                 self._trip("loop_health", self.loop_health.reason)

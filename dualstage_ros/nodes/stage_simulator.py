@@ -607,7 +607,9 @@ class StageSimulator(LifecycleNode):
                 n = 1 if n < 1 else min(n, 1000)
                 if n > 1:
                     self.overruns += n - 1
-                self._loop_health(int(missed) + n - 1, n)
+                # overrun periods count; a miss counts only while commands come (no controller
+                # at all, watchdog expired, is an outage the watchdog handles)
+                self._loop_health(n - 1 + int(missed and not expired), n)
                 if self.estop.active:
                     u1, u2 = self._stop_input()
                 drv.write(u1, u2)
@@ -616,7 +618,7 @@ class StageSimulator(LifecycleNode):
                 self._rt_k += n
         else:
             if self._pub_stamp >= 0:
-                self._loop_health(int(missed), 1)
+                self._loop_health(int(missed and not expired), 1)
             if self.estop.active and self._stopping:
                 drv.write(*self._stop_input())
             elif expired or self.estop.active:
