@@ -142,14 +142,25 @@ def test_following_error_rest_window_after_settle_time() -> None:
     mon = FollowingErrorMonitor(cfg)
     assert mon.update(0, 0.0, True) is MonitorResult.OK  # the reference moved at t = 0
     assert mon.update(50 * MS, 5e-4, False) is MonitorResult.OK  # within settle_s: moving window
-    assert mon.update(51 * MS, 5e-4, False) is MonitorResult.TRIPPED  # at rest: 1e-4
+    # after settle_s, a stage still arriving (never within rest_m yet) keeps the moving window
+    assert mon.update(51 * MS, 5e-4, False) is MonitorResult.OK
+    assert mon.update(52 * MS, 2e-3, False) is MonitorResult.TRIPPED  # beyond the moving one
+    assert "following_error.moving_m = 0.001 m" in mon.reason
+    mon.update(53 * MS, 0.0, False)
+    assert mon.reset() is None
+    # once settled (within rest_m), the rest window applies
+    assert mon.update(54 * MS, 5e-5, False) is MonitorResult.OK
+    assert mon.update(55 * MS, 5e-4, False) is MonitorResult.TRIPPED
     assert "following_error.rest_m = 0.0001 m" in mon.reason
     # reset refused while the error is beyond the window that applies now
-    assert mon.update(52 * MS, 3e-4, False) is MonitorResult.LATCHED
+    assert mon.update(56 * MS, 3e-4, False) is MonitorResult.LATCHED
     why = mon.reset()
     assert why is not None and "still beyond" in why and mon.latched
-    mon.update(53 * MS, 5e-5, False)
+    mon.update(57 * MS, 5e-5, False)
     assert mon.reset() is None and not mon.latched
+    # a new move disarms the rest window again
+    mon.update(58 * MS, 0.0, True)
+    assert mon.update(200 * MS, 5e-4, False) is MonitorResult.OK
 
 
 def test_following_error_nan_counts_as_beyond_and_disabled_never_trips() -> None:
@@ -251,13 +262,13 @@ def test_simulate_reports_reference_limits_and_no_trip_for_the_nominal_move() ->
 
 
 def test_simulate_says_when_the_nodes_would_trip() -> None:
-    # a plant with a tenth of the nominal coarse gain cannot follow a 50 mm move
-    base = SimConfig(trajectory=TrajectoryConfig(targets_m=(0.05,)))
+    # a plant with a tenth of the nominal coarse gain cannot follow an 80 mm move
+    base = SimConfig(trajectory=TrajectoryConfig(targets_m=(0.08,)))
     weak = replace_flat(base.plant, {"coarse.b": base.plant.coarse.b * 0.1})
     cfg = dataclasses.replace(base, plant=weak)
     data = simulate(cfg)
     verdict = safety_verdict(cfg, data)
-    assert "following error |e|" in verdict.trip and "moving_m = 0.005 m" in verdict.trip
+    assert "following error |e|" in verdict.trip and "moving_m = 0.05 m" in verdict.trip
     e = abs(data.yr - data.y1 - data.y2)
     k = round(verdict.t_trip_s / cfg.dt)
     window = cfg.limits.following_error.moving_m

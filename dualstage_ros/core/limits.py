@@ -101,7 +101,7 @@ class FollowingErrorConfig:
     sizes the windows from the measured nominal errors)."""
 
     moving_m: float = param(
-        0.005,
+        0.05,
         "end-point following-error window while the reference moves (and for settle_s after)",
         unit="m",
         lo=0.0,
@@ -109,7 +109,8 @@ class FollowingErrorConfig:
     )
     rest_m: float = param(
         0.0005,
-        "end-point following-error window with the reference at rest (after settle_s)",
+        "end-point following-error window with the reference at rest (after settle_s, once the "
+        "error has been within it)",
         unit="m",
         lo=0.0,
         lo_open=True,
@@ -411,17 +412,27 @@ class FollowingErrorMonitor:
         self._last_c = 0.0
         self._since: int | None = None  # first sample beyond the window of the current run
         self._moved_ns: int | None = None  # last time the reference moved
+        self._settled = False  # |e| within rest_m once since the reference stopped
         self._last_e = 0.0
         self._last_window = self.config.rest_m
 
-    def window_at(self, t_ns: int, moving: bool) -> float:
-        """The window [m] that applies at ``t_ns`` (``moving``: the reference moves)."""
+    def window_at(self, t_ns: int, moving: bool, error_m: float = 0.0) -> float:
+        """The window [m] that applies at ``t_ns`` (``moving``: the reference moves): the moving
+        window while it moves and for ``settle_s`` after, and from then on until the error has
+        once been within the rest window (the stage has arrived: a late stage is no rest
+        error); the rest window after that."""
         cfg = self.config
         if moving:
             self._moved_ns = t_ns
+            self._settled = False
             return cfg.moving_m
         if self._moved_ns is not None and t_ns - self._moved_ns <= cfg.settle_s * 1e9:
             return cfg.moving_m
+        if not self._settled:
+            if abs(error_m) <= cfg.rest_m:
+                self._settled = True
+            else:
+                return cfg.moving_m
         return cfg.rest_m
 
     def update(
@@ -430,7 +441,7 @@ class FollowingErrorMonitor:
         """One sample: end-point error ``e = r - (y1 + y2)`` and coarse error ``r - y1`` [m] at
         ``t_ns`` [ns]; see the class doc. A NaN error counts as beyond the window."""
         cfg = self.config
-        window = self.window_at(t_ns, moving)
+        window = self.window_at(t_ns, moving, error_m)
         ae = abs(error_m)
         ac = abs(coarse_error_m)
         self._last_e = error_m

@@ -226,7 +226,6 @@ class PCSMCControllerNode(Node):
         self.loop_health = LoopHealthMonitor(cfg.limits.loop_health)
         self.trip_reason = ""
         self.trips: dict[str, int] = {}
-        self._lost_seen = 0
         self._prev_sample: Any = None
         self.create_service(Trigger, "~/reset", self._on_reset)
         self._diag = DiagnosticsPublisher(self, self._collect_diagnostics)
@@ -306,16 +305,10 @@ class PCSMCControllerNode(Node):
         if abs(u[0]) >= 1.0 or abs(u[1]) >= 1.0:
             self._saturated += 1
         if not self.lockstep:
-            # loop health: a step longer than a period is an overrun; each state lost since the
-            # last step (a gap in the stamps) a missed period
-            # (a gap longer than the watchdog is an outage, handled by the watchdog: not counted)
-            lost = self._samples.lost
-            gap = lost - self._lost_seen
-            self._lost_seen = lost
-            if gap >= self.cfg.watchdog_periods:
-                gap = 0
-            bad = int(t_out - t_in > self.cfg.period_ns) + gap
-            if self.loop_health.update(bad, 1 + gap) is MonitorResult.TRIPPED:
+            # loop health: a step longer than a period is an overrun (lost states and late
+            # answers are the stage's to count: its ticks see them)
+            bad = t_out - t_in > self.cfg.period_ns
+            if self.loop_health.update(bad) is MonitorResult.TRIPPED:
                 self._trip("loop_health", self.loop_health.reason)
 
     # -- safety envelope (issue 9) ----------------------------------------------------------
