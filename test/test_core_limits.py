@@ -148,19 +148,23 @@ def test_following_error_rest_window_after_settle_time() -> None:
     assert "following_error.moving_m = 0.001 m" in mon.reason
     mon.update(53 * MS, 0.0, False)
     assert mon.reset() is None
-    # once settled (within rest_m), the rest window applies
-    assert mon.update(54 * MS, 5e-5, False) is MonitorResult.OK
-    assert mon.update(55 * MS, 5e-4, False) is MonitorResult.TRIPPED
+    # an overshoot passing through the rest window: not settled yet, the moving window applies
+    assert mon.update(60 * MS, 5e-5, False) is MonitorResult.OK
+    assert mon.update(61 * MS, 5e-4, False) is MonitorResult.OK
+    # settled: within rest_m for settle_s (62 .. 112 ms); from then on the rest window applies
+    for t in range(62, 113):
+        assert mon.update(t * MS, 5e-5, False) is MonitorResult.OK
+    assert mon.update(113 * MS, 5e-4, False) is MonitorResult.TRIPPED
     assert "following_error.rest_m = 0.0001 m" in mon.reason
     # reset refused while the error is beyond the window that applies now
-    assert mon.update(56 * MS, 3e-4, False) is MonitorResult.LATCHED
+    assert mon.update(114 * MS, 3e-4, False) is MonitorResult.LATCHED
     why = mon.reset()
     assert why is not None and "still beyond" in why and mon.latched
-    mon.update(57 * MS, 5e-5, False)
+    mon.update(115 * MS, 5e-5, False)
     assert mon.reset() is None and not mon.latched
     # a new move disarms the rest window again
-    mon.update(58 * MS, 0.0, True)
-    assert mon.update(200 * MS, 5e-4, False) is MonitorResult.OK
+    mon.update(116 * MS, 0.0, True)
+    assert mon.update(300 * MS, 5e-4, False) is MonitorResult.OK
 
 
 def test_following_error_nan_counts_as_beyond_and_disabled_never_trips() -> None:

@@ -110,7 +110,7 @@ class FollowingErrorConfig:
     rest_m: float = param(
         0.0005,
         "end-point following-error window with the reference at rest (after settle_s, once the "
-        "error has been within it)",
+        "error has stayed within it for settle_s)",
         unit="m",
         lo=0.0,
         lo_open=True,
@@ -412,27 +412,33 @@ class FollowingErrorMonitor:
         self._last_c = 0.0
         self._since: int | None = None  # first sample beyond the window of the current run
         self._moved_ns: int | None = None  # last time the reference moved
-        self._settled = False  # |e| within rest_m once since the reference stopped
+        self._settled = False  # |e| within rest_m for settle_s since the reference stopped
+        self._within_ns: int | None = None  # since when |e| is within rest_m (at rest)
         self._last_e = 0.0
         self._last_window = self.config.rest_m
 
     def window_at(self, t_ns: int, moving: bool, error_m: float = 0.0) -> float:
         """The window [m] that applies at ``t_ns`` (``moving``: the reference moves): the moving
         window while it moves and for ``settle_s`` after, and from then on until the error has
-        once been within the rest window (the stage has arrived: a late stage is no rest
-        error); the rest window after that."""
+        stayed within the rest window for ``settle_s`` (the stage has arrived and settled: a
+        late stage or an overshoot on arrival is no rest error); the rest window after that."""
         cfg = self.config
         if moving:
             self._moved_ns = t_ns
             self._settled = False
+            self._within_ns = None
             return cfg.moving_m
         if self._moved_ns is not None and t_ns - self._moved_ns <= cfg.settle_s * 1e9:
             return cfg.moving_m
         if not self._settled:
-            if abs(error_m) <= cfg.rest_m:
-                self._settled = True
-            else:
+            if not abs(error_m) <= cfg.rest_m:
+                self._within_ns = None
                 return cfg.moving_m
+            if self._within_ns is None:
+                self._within_ns = t_ns
+            if t_ns - self._within_ns < cfg.settle_s * 1e9:
+                return cfg.moving_m
+            self._settled = True
         return cfg.rest_m
 
     def update(
