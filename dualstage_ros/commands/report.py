@@ -77,6 +77,10 @@ def bag_metrics(
     if tol is None:
         tol = float(cfg.settle_tolerance_m) if cfg is not None else 1e-6
     metrics: dict[str, Any] = compute_metrics(data, tol).to_dict()
+    if cfg is not None:  # the safety keys of `dualstage run` / `simulate` (core.simulate)
+        from ..core.simulate import safety_report
+
+        metrics.update(safety_report(cfg, data))
     return data, metrics, cfg
 
 
