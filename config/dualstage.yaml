@@ -32,7 +32,7 @@
         max_speed_mps: 10.0  # largest plausible measured coarse speed |y1(k) - y1(k-1)| / dt (the reference stays below alpha b1/a1 = 4.6 m/s): beyond it the measurement is not believed (safe stop); a finite value > 0 [m/s]
       following_error:
         moving_m: 0.05  # end-point following-error window while the reference moves (and for settle_s after); a finite value > 0 [m]
-        rest_m: 0.0005  # end-point following-error window with the reference at rest (after settle_s, once the error has stayed within it for settle_s); a finite value > 0 [m]
+        rest_m: 0.002  # end-point following-error window with the reference at rest (after settle_s, once the error has stayed within it for settle_s); a finite value > 0 [m]
         coarse_m: 0.0  # coarse-stage window on |r - y1| (what the fine stage must absorb): set below the fine stroke to trip before the fine stage reaches its stop; 0 = off; a finite value >= 0 [m]
         time_s: 0.0004  # time the error must stay beyond a window before the trip (0 = first sample); a finite value in [0, 10] [s]
         settle_s: 0.1  # time after the reference stops during which the moving window still applies; a finite value in [0, 60] [s]
@@ -42,8 +42,9 @@
         max_fraction: 0.5  # largest fraction of missed or overrun periods in the window before the trip; a finite value in (0, 1]
         enabled: true  # trip on a broken real-time loop (realtime only); true or false
       stop:
-        mode: quick_stop  # safe stop: brake the coarse stage and hold the fine stage at neutral, or zero input; one of 'quick_stop', 'zero'
+        mode: quick_stop  # safe stop: brake and hold the coarse stage, hold the fine stage at neutral; or zero input; one of 'quick_stop', 'zero'
         coarse_kd: 20.0  # quick stop: coarse brake gain on the coarse velocity; a finite value in [0, 10000] [s/m]
+        coarse_kp: 1000.0  # quick stop: coarse stiffness toward the hold position (where the stop began; only where the position is trusted: the controller's stops); a finite value in [0, 1e+07] [1/m]
         fine_kp: 1000.0  # quick stop: fine-stage stiffness toward neutral; a finite value in [0, 1e+07] [1/m]
         fine_kd: 7.0  # quick stop: fine-stage damping on the fine velocity; a finite value in [0, 10000] [s/m]
       max_samples: 1000000  # largest number of samples (duration x rate; x plants for a sweep) of an offline run (simulate, sweep: ~1 kB each in memory); an integer in [1, 1e+08]

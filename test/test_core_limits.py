@@ -298,6 +298,31 @@ def test_simulate_says_when_the_nodes_would_trip() -> None:
         dataclasses.replace(base, trajectory=TrajectoryConfig(start_position_m=0.3))
 
 
+def test_stop_input_brakes_holds_and_clips() -> None:
+    from dualstage_ros.core.limits import StopConfig, stop_input
+
+    cfg = StopConfig()
+    assert stop_input(cfg, 0.0, 0.0, 0.0) == (0.0, 0.0)
+    assert stop_input(cfg, 0.1, 0.0, 0.0) == (-1.0, 0.0)  # -20 * 0.1 clipped
+    assert_allclose(stop_input(cfg, 0.01, 1e-4, 0.0), (-0.2, -0.1))
+    assert_allclose(stop_input(cfg, 0.0, 0.0, 0.0, 1.0, 1e-4), (-0.1, 0.0))  # hold: -kp dy
+    assert stop_input(StopConfig(mode="zero"), 1.0, 1e-4, 1.0) == (0.0, 0.0)
+    assert stop_input(cfg, math.nan, 0.0, 0.0) == (0.0, 0.0)
+    # the quick stop of the coarse model from 0.2 m/s: braked within 0.1 s, within 3 mm, and
+    # held there against a constant disturbance of 0.04 (the default step) by the hold term
+    a, b, dt = 2.146, 10.93, 2e-4
+    y, v, hold = 0.0, 0.2, 0.0
+    for k in range(5000):
+        u, _ = stop_input(cfg, v, 0.0, 0.0, 1.0, y - hold)
+        acc = b * (u + 0.04) - a * v
+        v += acc * dt
+        y += v * dt
+        if k == 500:
+            assert abs(v) < 1e-2  # braked (then the hold pulls back the 1.8 mm braking distance)
+    assert abs(v) < 1e-6 and abs(y) < 3e-3
+    assert_allclose(y, 0.04 / cfg.coarse_kp, rtol=1e-3)  # the offset of a P hold: F / kp
+
+
 def test_following_error_coarse_window() -> None:
     mon = FollowingErrorMonitor(FollowingErrorConfig(coarse_m=4e-4, time_s=0.0))
     assert mon.update(0, 1e-6, True, 3.9e-4) is MonitorResult.OK

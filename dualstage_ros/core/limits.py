@@ -108,7 +108,7 @@ class FollowingErrorConfig:
         lo_open=True,
     )
     rest_m: float = param(
-        0.0005,
+        0.002,
         "end-point following-error window with the reference at rest (after settle_s, once the "
         "error has stayed within it for settle_s)",
         unit="m",
@@ -166,8 +166,9 @@ class LoopHealthConfig:
 class StopConfig:
     """How a latched safe stop drives the stages (:func:`stop_input`).
 
-    ``quick_stop`` (CiA 402 quick stop): the coarse stage is braked to rest,
-    ``u1 = clip(-coarse_kd v1)``, and the fine stage is brought to its neutral position relative
+    ``quick_stop`` (CiA 402 quick stop): the coarse stage is braked to rest and held where the
+    stop began, ``u1 = clip(-(coarse_kp (y1 - y1_hold) + coarse_kd v1))`` (velocity only where
+    the position is not trusted), and the fine stage is brought to its neutral position relative
     to the carriage and held there, ``u2 = clip(-(fine_kp y2 + fine_kd v2))``; ``zero``: zero
     input (the stages coast: ``v/a`` further, e.g. 47 mm from 0.1 m/s for the coarse stage, and a
     moving fine stage coasts into its stop). Discrete-time bound of the brake:
@@ -176,11 +177,19 @@ class StopConfig:
 
     mode: str = param(
         "quick_stop",
-        "safe stop: brake the coarse stage and hold the fine stage at neutral, or zero input",
+        "safe stop: brake and hold the coarse stage, hold the fine stage at neutral; or zero input",
         choices=("quick_stop", "zero"),
     )
     coarse_kd: float = param(
         20.0, "quick stop: coarse brake gain on the coarse velocity", unit="s/m", lo=0.0, hi=1e4
+    )
+    coarse_kp: float = param(
+        1000.0,
+        "quick stop: coarse stiffness toward the hold position (where the stop began; only "
+        "where the position is trusted: the controller's stops)",
+        unit="1/m",
+        lo=0.0,
+        hi=1e7,
     )
     fine_kp: float = param(
         1000.0, "quick stop: fine-stage stiffness toward neutral", unit="1/m", lo=0.0, hi=1e7
@@ -194,14 +203,28 @@ class StopConfig:
 
 
 def stop_input(
-    cfg: StopConfig, v1: float, y2: float, v2: float, limit: float = 1.0
+    cfg: StopConfig,
+    v1: float,
+    y2: float,
+    v2: float,
+    limit: float = 1.0,
+    hold_error_m: float | None = None,
 ) -> tuple[float, float]:
     """Input ``(u1, u2)`` of a latched safe stop (:class:`StopConfig`) from the measured coarse
     velocity ``v1`` [m/s] and fine position / velocity ``y2`` [m], ``v2`` [m/s] (relative to the
-    carriage), each clipped to ``+-limit``. NaN measurements give zero input."""
+    carriage), each clipped to ``+-limit``::
+
+        u1 = clip(-(coarse_kp (y1 - y1_hold) + coarse_kd v1))
+        u2 = clip(-(fine_kp y2 + fine_kd v2))
+
+    ``hold_error_m = y1 - y1_hold`` [m]; ``None`` (the position is not trusted) brakes on the
+    velocity only, which creeps at ``F / (b1 coarse_kd)`` under a constant force ``F``
+    (normalized). NaN measurements give zero input."""
     if cfg.mode == "zero":
         return 0.0, 0.0
     u1 = -cfg.coarse_kd * v1
+    if hold_error_m is not None:
+        u1 -= cfg.coarse_kp * hold_error_m
     u2 = -(cfg.fine_kp * y2 + cfg.fine_kd * v2)
     u1 = 0.0 if u1 != u1 else max(-limit, min(limit, u1))
     u2 = 0.0 if u2 != u2 else max(-limit, min(limit, u2))

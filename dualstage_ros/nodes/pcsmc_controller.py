@@ -227,6 +227,7 @@ class PCSMCControllerNode(Node):
         self.trip_reason = ""
         self.trips: dict[str, int] = {}
         self._prev_sample: Any = None
+        self._hold_y1: float | None = None
         self.create_service(Trigger, "~/reset", self._on_reset)
         self._diag = DiagnosticsPublisher(self, self._collect_diagnostics)
 
@@ -332,7 +333,9 @@ class PCSMCControllerNode(Node):
                 vel = (0.0, 0.0)
             else:
                 vel = ((y1 - prev.positions[0]) / dt, (y2 - prev.positions[1]) / dt)
-        u1, u2 = stop_input(self.cfg.limits.stop, vel[0], y2, vel[1])
+        if self._hold_y1 is None:  # hold the coarse stage where the stop began
+            self._hold_y1 = y1
+        u1, u2 = stop_input(self.cfg.limits.stop, vel[0], y2, vel[1], 1.0, y1 - self._hold_y1)
         self._publish(u1, u2, stamp, None)
         return True
 
@@ -341,6 +344,7 @@ class PCSMCControllerNode(Node):
         if self.trip_reason:
             return
         self.trip_reason = reason
+        self._hold_y1 = None
         self.trips[kind] = self.trips.get(kind, 0) + 1
         self._started = False  # bumpless restart from the measured state after ~/reset
         fill_command(self._cmd, 0.0, 0.0, max(self._answered, 0))
