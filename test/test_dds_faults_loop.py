@@ -193,8 +193,10 @@ def test_controller_sigkill_safe_stop_and_bumpless_restart(
     assert abs(y_coast - TARGET) > 1e-3, y_coast
     final = _end(probe.states[-1])
     assert abs(final - TARGET) < 5e-5, f"move not completed after restart: at {final} m"
+    # /diagnostics come at 1 Hz: the restarted controller may have completed the move before
+    # its first one (a short re-planned move)
     for node in ("/stage_simulator", "/pcsmc_controller", "/trajectory_generator"):
-        assert probe.diagnostics.get(node), f"no /diagnostics from {node}"
+        probe.spin_until(lambda n=node: bool(probe.diagnostics.get(n)), 3.0, f"{node} diagnostics")
     for child in ("stage_simulator", "trajectory_generator", "pcsmc_controller", "bag_recorder"):
         assert sup[child].alive(), sup[child].log_tail()
     # the recorder kept recording through the kill and the restart
