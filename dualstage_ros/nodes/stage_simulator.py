@@ -52,6 +52,7 @@ from std_srvs.srv import Trigger
 
 from .. import qos
 from ..conversions import (
+    command_horizon,
     command_stamp_ns,
     fill_clock,
     fill_joint_states,
@@ -76,6 +77,7 @@ from ..core.safety import (
 )
 from ..core.simulate import period_ns
 from ..core.spec import ParamSpec, flat_specs, from_flat
+from ..core.timing import DelayConfig, InputSchedule
 from ..diagnostics import DiagnosticsPublisher, LoopStats, NodeHealth, health_status
 from ..drivers.base import DriverError, StageDriver, load_driver
 from ..params import ParameterGuard, _overrides, node_spec
@@ -112,6 +114,7 @@ class StageHostConfig:
     rt_priority: int
     safety: SafetyConfig
     driver_params: Mapping[str, Any]
+    delay: DelayConfig = field(default_factory=DelayConfig)
     limits: LimitsConfig = field(default_factory=LimitsConfig)
 
 
@@ -190,6 +193,7 @@ def host_specs() -> dict[str, ParamSpec]:
         "(lockstep always waits)",
     )
     specs.update(flat_specs(SafetyConfig))
+    specs.update(flat_specs(DelayConfig, "delay."))  # the delay model (core.timing)
     return specs
 
 
@@ -233,6 +237,7 @@ class StageSimulator(LifecycleNode):
                 int(v["rt_priority"]),
                 safety,
                 {k: v[k] for k in dnames},
+                from_flat(DelayConfig, {k: v[k] for k in v if k.startswith("delay.")}, "delay."),
                 from_flat(LimitsConfig, v, "limits.", strict=False),
             )
 
@@ -240,7 +245,14 @@ class StageSimulator(LifecycleNode):
             self,
             specs,
             build,
-            read_only=("control_rate_hz", "mode", "driver", "rt_priority", *dnames),
+            read_only=(
+                "control_rate_hz",
+                "mode",
+                "driver",
+                "rt_priority",
+                *dnames,
+                *flat_specs(DelayConfig, "delay."),
+            ),
             on_change=self._on_params,
         )
         self.cfg: StageHostConfig = self.params.config
@@ -282,6 +294,8 @@ class StageSimulator(LifecycleNode):
         self._idle = 0
         self._ready_checks = 0
         self._cmd_stamp = -1  # realtime: stamp of the newest command applied
+        # the horizon rule with the delay model (core.timing): input of each period integrated
+        self._sched = InputSchedule(self.cfg.delay.periods)
         self.ticks = 0
         self.latency = LatencyHistogram()
         self.stats = LoopStats()
@@ -322,6 +336,7 @@ class StageSimulator(LifecycleNode):
             self._bus.subscribe("command", self._on_command)
             self._bus_subscribed = True
         self._watchdog = Watchdog(self.cfg.safety.watchdog_periods, self.cfg.period_ns)
+        self._sample_wd = Watchdog(self.cfg.safety.watchdog_periods, self.cfg.period_ns)
         if self.cfg.duration_s > 0.0:
             self._last_k = round(self.cfg.duration_s * 1e9) // self.cfg.period_ns
         else:
@@ -379,6 +394,7 @@ class StageSimulator(LifecycleNode):
         if self.driver is not None:
             self.driver.stop()
             self._u = (0.0, 0.0)
+        self._sched.clear()
 
     def _close(self) -> None:
         for ent, destroy in (
@@ -494,18 +510,14 @@ class StageSimulator(LifecycleNode):
             return
         stamp = command_stamp_ns(msg)
         data = msg.data
-        check = check_command(data, self.cfg.safety.command_limit)
+        pairs = command_horizon(msg)
+        check = check_command(data, self.cfg.safety.command_limit, pairs)
+        plan: Sequence[float]
         if check is _OK:
-            u1 = data[0]
-            u2 = data[1]
+            plan = data
         else:
             self._refuse(check.value)
-            u1 = u2 = 0.0
-        if self.estop.active:
-            self.estop_ignored += 1
-            u1, u2 = self._stop_input()
-        elif u2 != 0.0 and self._stroke is not None:
-            u2 = self._clip_fine(u2)
+            plan = (0.0, 0.0)
         if self.lockstep:
             if not self._waiting or (stamp is not None and stamp != self._pub_stamp):
                 self.stale_commands += 1
@@ -513,6 +525,15 @@ class StageSimulator(LifecycleNode):
             self._waiting = False
             drv = self.driver
             assert drv is not None
+            # the input of period k: the horizon rule with the delay model (D = 0, H = 1: the
+            # command itself)
+            self._sched.push(self.k, plan)
+            u1, u2 = self._sched.input_for(self.k)
+            if self.estop.active:
+                self.estop_ignored += 1
+                u1, u2 = self._stop_input()  # the safe stop (quick stop or zero)
+            elif u2 != 0.0 and self._stroke is not None:
+                u2 = self._clip_fine(u2)
             drv.write(u1, u2)
             drv.advance(self.cfg.period_ns)
             k = self.k
@@ -546,15 +567,23 @@ class StageSimulator(LifecycleNode):
             lat = now - self._sent_mono
             self.latency.add(lat)
             self.stats.latency(lat)
+        if self.estop.active:
+            self.estop_ignored += 1
+            plan = self._stop_input()  # the safe stop (quick stop or zero)
+        pns = self.cfg.period_ns
+        # the period of the answered sample on the stage's grid (no stamp: the newest sample)
+        k_cmd = self._rt_k if stamp is None else (stamp - self._epoch0 + pns // 2) // pns
         if check is _OK:
-            self._u = (u1, u2)
             self._watchdog.feed(now)
-            if self.driver is not None and not self.driver.simulated:
-                self.driver.write(u1, u2)
-        else:
-            self._u = (0.0, 0.0)
-            if self.driver is not None and not self.driver.simulated:
-                self.driver.write(0.0, 0.0)
+            self._sample_wd.feed(self._pub_stamp if stamp is None else stamp)
+        self._sched.push(k_cmd, plan)
+        self._u = (plan[0], plan[1])
+        drv = self.driver
+        if drv is not None and not drv.simulated:
+            if self._stroke is not None and not self.estop.active:
+                plan = self._clip_plan(plan)
+            start = (stamp if stamp is not None else self._pub_stamp) + self._sched.delay * pns
+            drv.write_horizon(plan, start, pns)
 
     def _refuse(self, reason: str) -> None:
         n = self.refused.get(reason, 0) + 1
@@ -591,14 +620,15 @@ class StageSimulator(LifecycleNode):
         expired = self._watchdog.expired(now) and self._pub_stamp >= 0
         pns = self.cfg.period_ns
         if drv.simulated:
-            if self.estop.active:
-                u1, u2 = self._stop_input()
-            else:
-                u1, u2 = (0.0, 0.0) if expired else self._u
-            if u2 != 0.0 and self._stroke is not None:
-                u2 = self._clip_fine(u2)
+            # the command is overdue when the newest valid one answers a sample more than
+            # watchdog_periods before the last one published (the stage's own sample clock: a
+            # late tick of the stage, which the controller could not answer, is not a broken
+            # loop; past the horizon the last pair holds)
+            outage = self._pub_stamp >= 0 and self._sample_wd.expired(self._pub_stamp)
+            hold = outage or self.estop.active
             # simulated time follows the wall clock: a late tick integrates every period that
-            # has passed (input held, as hardware would), each skipped period is an overrun
+            # has passed, each with the input the horizon rule gives it (the newest command's
+            # pair planned for that period, core.timing); each skipped period is an overrun
             if self._pub_stamp < 0:  # first tick: publish sample 0, time starts now
                 self._wall0 = now
                 self._epoch0 = time.time_ns()
@@ -607,13 +637,19 @@ class StageSimulator(LifecycleNode):
                 n = 1 if n < 1 else min(n, 1000)
                 if n > 1:
                     self.overruns += n - 1
-                # overrun periods count; a miss counts only while commands come (no controller
-                # at all, watchdog expired, is an outage the watchdog handles)
-                self._loop_health(n - 1 + int(missed and not expired), n)
-                if self.estop.active:
-                    u1, u2 = self._stop_input()
-                drv.write(u1, u2)
-                for _ in range(n):
+                # loop health: overrun periods count; a miss counts only while commands come
+                # (no controller at all is an outage the watchdog handles)
+                self._loop_health(n - 1 + int(missed and not outage), n)
+                stop = self.estop.active  # latched (maybe just now): the safe-stop input
+                sched = self._sched
+                for j in range(n):
+                    if stop:
+                        u1, u2 = self._stop_input()
+                    else:
+                        u1, u2 = (0.0, 0.0) if hold else sched.input_for(self._rt_k + j)
+                        if u2 != 0.0 and self._stroke is not None:
+                            u2 = self._clip_fine(u2)
+                    drv.write(u1, u2)
                     drv.advance(pns)
                 self._rt_k += n
         else:
@@ -693,6 +729,14 @@ class StageSimulator(LifecycleNode):
             use = abs(sample.positions[1]) / self._stroke
             if use > self.stroke_use:
                 self.stroke_use = use
+
+    def _clip_plan(self, plan: Sequence[float]) -> list[float]:
+        """:meth:`_clip_fine` on the fine input of every pair of a horizon."""
+        out = list(plan)
+        for i in range(1, len(out), 2):
+            if out[i] != 0.0:
+                out[i] = self._clip_fine(out[i])
+        return out
 
     def _clip_fine(self, u2: float) -> float:
         """Remove a fine input that pushes further into the end stop (``clip_into_stop``)."""
@@ -832,6 +876,7 @@ class StageSimulator(LifecycleNode):
         self._envelope(cfg)
         if self.driver is not None:
             self._watchdog = Watchdog(cfg.safety.watchdog_periods, cfg.period_ns)
+            self._sample_wd = Watchdog(cfg.safety.watchdog_periods, cfg.period_ns)
         if cfg.duration_s > 0.0:
             self._last_k = round(cfg.duration_s * 1e9) // cfg.period_ns
         else:
