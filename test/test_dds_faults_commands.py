@@ -41,6 +41,9 @@ def stage(tmp_path: Path) -> Iterator[tuple[Supervisor, Probe]]:
                 # beyond that, so the envelope (test_dds_safety.py) stays out of these checks
                 "limits.travel.min_m:=-100.0",
                 "limits.travel.max_m:=100.0",
+                # the probe answers from Python on a shared machine: its late answers are not
+                # what these checks are about (loop health: test_dds_safety.py)
+                "limits.loop_health.enabled:=false",
                 rate=RATE,
             ),
         )
