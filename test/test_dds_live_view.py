@@ -89,12 +89,32 @@ def _flood(port: int, rounds: int = 5, requests: int = 300) -> None:
         c.ws = None
 
 
+def _config_without_load_trips(tmp_path: Path) -> Path:
+    """The package configuration with the following-error and loop-health trips off: this test
+    loads the machine on purpose (a flooding client beside a 1 kHz loop), which can break the
+    loop's timing enough for the safety envelope to stop it (docs/hardware.md); what is tested
+    here is the view, so the loop must run to the end (travel limits stay on)."""
+    import dataclasses
+
+    from dualstage_ros.config import dump_yaml, load_sim_config
+    from dualstage_ros.core.spec import replace_flat
+
+    base = load_sim_config()
+    changes = {"following_error.enabled": False, "loop_health.enabled": False}
+    cfg = dataclasses.replace(base, limits=replace_flat(base.limits, changes))
+    path = tmp_path / "no_load_trips.yaml"
+    path.write_text(dump_yaml(cfg))
+    return path
+
+
 def test_live_view_serves_the_loop_to_an_independent_client(tmp_path: Path) -> None:
     out = tmp_path / "run"
     run = subprocess.Popen(
         [
             str(DUALSTAGE),
             "run",
+            "--config",
+            str(_config_without_load_trips(tmp_path)),
             "--mode",
             "realtime",
             "--rate",
