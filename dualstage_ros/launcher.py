@@ -35,10 +35,14 @@ __all__ = [
     "Supervisor",
     "Terminated",
     "handle_termination_signals",
+    "signals_deferred",
     "tail",
 ]
 
 _PR_SET_PDEATHSIG = 1
+#: a child stopped within this time of its start is first given up to this long to install its
+#: signal handlers (see :meth:`Child.starting`) [s]
+START_GRACE_S = 1.0
 
 
 class ChildFailedError(DualStageError):
@@ -133,6 +137,22 @@ class Child:
         except (ProcessLookupError, PermissionError):
             with contextlib.suppress(ProcessLookupError):
                 self.popen.send_signal(sig)
+
+    def starting(self) -> bool:
+        """Alive, started less than :data:`START_GRACE_S` ago and not yet catching SIGTERM
+        (Linux ``/proc``: the package's node executables install their shutdown handlers as the
+        first thing they import; before that a SIGINT meets Python's default handler and its
+        traceback). False where it cannot be told."""
+        if not self.alive() or time.monotonic() - self.started_at > START_GRACE_S:
+            return False
+        try:
+            text = Path(f"/proc/{self.pid}/status").read_text()
+        except OSError:
+            return False
+        for line in text.splitlines():
+            if line.startswith("SigCgt:"):
+                return not int(line.split()[1], 16) & (1 << (signal.SIGTERM - 1))
+        return False
 
     def wait(self, timeout_s: float) -> int | None:
         try:
@@ -266,6 +286,10 @@ class Supervisor:
             (signal.SIGTERM, self.sigterm_timeout_s),
             (signal.SIGKILL, 5.0),
         )
+        # a child still in its interpreter's start-up gets its shutdown handlers first (bounded)
+        deadline = time.monotonic() + START_GRACE_S
+        while any(c.starting() for c in children) and time.monotonic() < deadline:
+            time.sleep(0.005)
         for sig, timeout in ladder:
             running = [c for c in children if c.alive()]
             if not running:
@@ -281,25 +305,61 @@ class Supervisor:
         return {c.name: c.returncode for c in children}
 
 
-def _raise_terminated(signum: int, _frame: FrameType | None) -> None:
-    raise Terminated(signum)
+class _SignalGate:
+    """State of :func:`handle_termination_signals`: the signal raised already, and whether the
+    main thread is inside :func:`signals_deferred` (an rclpy executor's spin, which invokes
+    Python callbacks from C++: an exception raised there aborts the process)."""
+
+    raised: int | None = None
+    pending: int | None = None
+    depth = 0
+
+
+def _exception_for(signum: int) -> BaseException:
+    return KeyboardInterrupt() if signum == signal.SIGINT else Terminated(signum)
+
+
+@contextlib.contextmanager
+def signals_deferred() -> Iterator[None]:
+    """Within the block a termination signal is only recorded; it is raised when the block
+    ends (wrap every rclpy ``spin_once`` of the launcher in it)."""
+    _SignalGate.depth += 1
+    try:
+        yield
+    finally:
+        _SignalGate.depth -= 1
+    if _SignalGate.depth == 0 and _SignalGate.pending is not None:
+        signum, _SignalGate.pending = _SignalGate.pending, None
+        raise _exception_for(signum)
 
 
 @contextlib.contextmanager
 def handle_termination_signals() -> Iterator[None]:
-    """Within the block, SIGTERM and SIGHUP raise :class:`Terminated` (SIGINT stays
-    ``KeyboardInterrupt``) so that the supervisor's clean-up runs on every signal that can be
-    caught. The previous handlers are restored afterwards."""
+    """Within the block, SIGTERM and SIGHUP raise :class:`Terminated` and SIGINT raises
+    ``KeyboardInterrupt`` -- once, and never inside :func:`signals_deferred` (there it is raised
+    when that block ends). The supervisor's clean-up then runs (stage shut down through its
+    lifecycle, children stopped, the recorder last) and every further signal (the second
+    Ctrl-C, a ``kill`` after it) is ignored until the block ends, so the clean-up is never cut
+    short. The previous handlers are restored afterwards."""
+
+    def on_signal(signum: int, _frame: FrameType | None) -> None:
+        if _SignalGate.raised is not None:
+            return  # already stopping
+        _SignalGate.raised = signum
+        if _SignalGate.depth > 0:
+            _SignalGate.pending = signum
+            return
+        raise _exception_for(signum)
+
+    _SignalGate.raised = _SignalGate.pending = None
     old = {}
-    for sig in (signal.SIGTERM, signal.SIGHUP):
-        old[sig] = signal.signal(sig, _raise_terminated)
-    old_int = signal.signal(signal.SIGINT, signal.default_int_handler)
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        old[sig] = signal.signal(sig, on_signal)
     try:
         yield
     finally:
         for sig, handler in old.items():
             signal.signal(sig, handler)
-        signal.signal(signal.SIGINT, old_int)
 
 
 def python_module_argv(module: str, *args: str) -> list[str]:

@@ -38,7 +38,7 @@ import dataclasses
 import json
 import math
 import os
-import re
+import signal
 import sys
 import time
 from collections.abc import Callable
@@ -53,6 +53,7 @@ from ..launcher import (
     Terminated,
     handle_termination_signals,
     python_module_argv,
+    signals_deferred,
 )
 
 __all__ = ["RunPlan", "build_plan", "register", "run"]
@@ -308,11 +309,13 @@ class _Monitor:
 
     def __init__(self) -> None:
         import rclpy
-        from diagnostic_msgs.msg import DiagnosticArray
+        from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
         from lifecycle_msgs.srv import ChangeState, GetState
         from rclpy.experimental import EventsExecutor
         from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
         from rclpy.signals import SignalHandlerOptions
+
+        from .. import qos as ros_qos
 
         self._rclpy = rclpy
         # the launcher handles SIGINT/SIGTERM itself (KeyboardInterrupt / Terminated)
@@ -331,6 +334,16 @@ class _Monitor:
         self.statuses: dict[str, dict[str, str]] = {}
         self.windows: list[dict[str, str]] = []  # every stage status received, in order
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, qos)
+        # the stage's end-of-run statistics (published once, transient local)
+        self.run_summary: dict[str, float] = {}
+        self.node.create_subscription(
+            DiagnosticStatus, f"/{STAGE}/run_summary", self._on_summary, ros_qos.RUN_SUMMARY
+        )
+
+    def _on_summary(self, msg: Any) -> None:
+        from ..conversions import run_summary_values
+
+        self.run_summary = run_summary_values(msg)
 
     def _on_diag(self, msg: Any) -> None:
         for st in msg.status:
@@ -357,7 +370,9 @@ class _Monitor:
         return stage if count(stage) >= count(ctrl) else ctrl
 
     def spin(self, timeout_s: float) -> None:
-        self.executor.spin_once(timeout_sec=timeout_s)
+        # a Ctrl-C while rclpy runs a callback from C++ is raised after the spin, not inside
+        with signals_deferred():
+            self.executor.spin_once(timeout_sec=timeout_s)
 
     def service_ready(self) -> bool:
         return bool(self._change.service_is_ready() and self._get.service_is_ready())
@@ -503,37 +518,12 @@ def _wait_until(
         tick()
 
 
-_DONE_RE = re.compile(r"run done \((\w+)(?:, (\d+) steps/s)?\): (.*)$")
-
-
-def parse_stage_summary(log_text: str) -> dict[str, float]:
-    """The stage's end-of-run statistics from its log line
-    ``run done (<mode>[, <n> steps/s]): steps 553, ..., latency_p99_ms 0.41``."""
-    out: dict[str, float] = {}
-    for line in log_text.splitlines():
-        m = _DONE_RE.search(line)
-        if m is None:
-            continue
-        out = {}
-        if m.group(2):
-            out["steps_per_s"] = float(m.group(2))
-        for item in m.group(3).split(", "):
-            key, _, value = item.rpartition(" ")
-            try:
-                out[key] = float(value)
-            except ValueError:
-                continue
-    return out
-
-
 def _loop_stats(
-    mon: _Monitor, plan: RunPlan, cpu: _CpuMeter, active_s: float | None, stage_log: Path
+    mon: _Monitor, plan: RunPlan, cpu: _CpuMeter, active_s: float | None
 ) -> dict[str, Any]:
-    """Loop timing of the run (the stage's end-of-run summary, its diagnostics windows) and the
-    CPU use of each process [% of one core]."""
-    from ..launcher import tail
-
-    summary = parse_stage_summary(tail(stage_log, lines=400, max_bytes=1 << 20))
+    """Loop timing of the run (the stage's end-of-run summary from ``~/run_summary``, its
+    diagnostics windows) and the CPU use of each process [% of one core]."""
+    summary = dict(mon.run_summary)
 
     def num(v: Any) -> float | None:
         try:
@@ -600,7 +590,8 @@ def execute(plan: RunPlan, domain_id: int | None, timeout_s: float, quiet: bool)
                 if timeout_s > 0 and time.monotonic() - run_start > timeout_s:
                     raise DualStageError(f"the run exceeded --timeout {timeout_s:g} s")
 
-            mon = _Monitor()
+            with signals_deferred():  # a Ctrl-C in the middle of rclpy's import: raised after
+                mon = _Monitor()
             try:
                 if plan.bag_dir is not None:
                     _wait_until(
@@ -659,8 +650,7 @@ def execute(plan: RunPlan, domain_id: int | None, timeout_s: float, quiet: bool)
                 ):
                     _stage_down(mon, sup, stage_name)
                 raise
-            stage_log = sup[stage_name].log_path
-            return _loop_stats(mon, plan, cpu, wall.get("active_s"), stage_log)
+            return _loop_stats(mon, plan, cpu, wall.get("active_s"))
     finally:
         if mon is not None:
             mon.close()
@@ -762,6 +752,9 @@ def run(args: argparse.Namespace) -> int:
         print(f"{prefix}: logs in {plan.out_dir / 'logs'}", file=sys.stderr)
         return 1
     except (KeyboardInterrupt, Terminated):
+        # every child is stopped; a late second Ctrl-C must not kill the exiting launcher
+        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+            signal.signal(sig, signal.SIG_IGN)
         print(
             f"{prefix}: interrupted; every process stopped (logs in {plan.out_dir})",
             file=sys.stderr,
