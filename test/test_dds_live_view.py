@@ -90,20 +90,21 @@ def _flood(port: int, rounds: int = 5, requests: int = 300) -> None:
 
 
 def _config_without_load_trips(tmp_path: Path) -> Path:
-    """The package configuration with the following-error and loop-health trips off: this test
-    loads the machine on purpose (a flooding client beside a 1 kHz loop), which can break the
-    loop's timing enough for the safety envelope to stop it (docs/hardware.md); what is tested
-    here is the view, so the loop must run to the end (travel limits stay on)."""
-    import dataclasses
+    """``config/realtime_1khz.yaml`` with the following-error and loop-health trips off: this
+    test loads the machine on purpose (a flooding client beside a 1 kHz loop), which can break
+    the loop's timing enough for the safety envelope to stop it (docs/hardware.md); what is
+    tested here is the view, so the loop must run to the end (travel limits stay on)."""
+    import re
 
-    from dualstage_ros.config import dump_yaml, load_sim_config
-    from dualstage_ros.core.spec import replace_flat
-
-    base = load_sim_config()
-    changes = {"following_error.enabled": False, "loop_health.enabled": False}
-    cfg = dataclasses.replace(base, limits=replace_flat(base.limits, changes))
-    path = tmp_path / "no_load_trips.yaml"
-    path.write_text(dump_yaml(cfg))
+    text = (ROOT / "config" / "realtime_1khz.yaml").read_text()
+    text, n = re.subn(
+        r"enabled: true(  # trip on (a following error|a broken real-time loop))",
+        r"enabled: false\1",
+        text,
+    )
+    assert n == 2, "the limits section of config/realtime_1khz.yaml changed"
+    path = tmp_path / "realtime_1khz_no_load_trips.yaml"
+    path.write_text(text)
     return path
 
 
@@ -113,14 +114,13 @@ def test_live_view_serves_the_loop_to_an_independent_client(tmp_path: Path) -> N
         [
             str(DUALSTAGE),
             "run",
-            "--config",
-            str(_config_without_load_trips(tmp_path)),
             "--mode",
             "realtime",
             # the package's 1 kHz configuration (config/dualstage.yaml is tuned for 5 kHz: its
-            # null motion is unstable at 1 kHz and the controller refuses it)
+            # null motion is unstable at 1 kHz and the controller refuses it), without the
+            # load-sensitive trips (_config_without_load_trips)
             "--config",
-            str(ROOT / "config" / "realtime_1khz.yaml"),
+            str(_config_without_load_trips(tmp_path)),
             "--compose",
             "--duration",
             "6",
