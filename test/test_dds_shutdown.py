@@ -33,6 +33,8 @@ from conftest import ros_env
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "config" / "dualstage.yaml"
+#: realtime trials run the shipped 1 kHz configuration (the package file is tuned for 5 kHz)
+CONFIG_RT = ROOT / "config" / "realtime_1khz.yaml"
 BIN = Path(sys.executable).parent
 EXES = ("trajectory_generator", "pcsmc_controller", "stage_simulator", "bag_recorder")
 DOMAINS = range(180, 190)  # one per parallel trial
@@ -66,10 +68,9 @@ class Trial:
 
 
 def _argv(name: str, mode: str, tmp: Path) -> list[str]:
-    p = ["--ros-args", "--params-file", str(CONFIG), "-p", f"mode:={mode}"]
+    cfg = CONFIG_RT if mode == "realtime" else CONFIG
+    p = ["--ros-args", "--params-file", str(cfg), "-p", f"mode:={mode}"]
     p += ["-p", "wait_for_recorder:=true"]
-    if mode == "realtime":
-        p += ["-p", "control_rate_hz:=1000.0"]
     if name == "stage_simulator":
         p += ["-p", "duration_s:=30.0", "-p", "exit_when_done:=true"]
     elif name == "pcsmc_controller":
@@ -271,7 +272,7 @@ def _run_launcher_trial(t: RunTrial) -> None:
     argv = [str(BIN / "dualstage"), "run", "--out", str(out), "--domain-id", str(t.domain)]
     argv += ["--duration", "600", "--timeout", "120", "--mode", t.mode, "--quiet"]
     if t.mode == "realtime":
-        argv += ["--rate", "1000"]
+        argv += ["--config", str(CONFIG_RT)]
     proc = subprocess.Popen(
         argv,
         env=ros_env(t.domain),
