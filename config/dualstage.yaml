@@ -36,6 +36,31 @@
       fine:
         a: 2.695  # viscous pole B_e/J_e of the stage; a finite value > 0 [1/s]
         b: 40.97  # acceleration at full normalized input p*T/J_e; a finite value > 0 [m/s^2]
+    limits:
+      travel:
+        min_m: -0.1  # lower soft travel limit of the coarse stage and the end point; a finite value [m]
+        max_m: 0.1  # upper soft travel limit of the coarse stage and the end point; a finite value [m]
+        margin_m: 0.001  # tolerance of the measured-position check beyond the limits (the coarse stage sits up to the fine stroke off the end point, and may overshoot a target on the limit); a finite value in [0, 1] [m]
+        max_speed_mps: 10.0  # largest plausible measured coarse speed |y1(k) - y1(k-1)| / dt (the reference stays below alpha b1/a1 = 4.6 m/s): beyond it the measurement is not believed (safe stop); a finite value > 0 [m/s]
+      following_error:
+        moving_m: 0.05  # end-point following-error window while the reference moves (and for settle_s after); a finite value > 0 [m]
+        rest_m: 0.002  # end-point following-error window with the reference at rest (after settle_s, once the error has stayed within it for settle_s); a finite value > 0 [m]
+        coarse_m: 0.0  # coarse-stage window on |r - y1| (what the fine stage must absorb): set below the fine stroke to trip before the fine stage reaches its stop; 0 = off; a finite value >= 0 [m]
+        time_s: 0.0004  # time the error must stay beyond a window before the trip (0 = first sample); a finite value in [0, 10] [s]
+        settle_s: 0.1  # time after the reference stops during which the moving window still applies; a finite value in [0, 60] [s]
+        enabled: true  # trip on a following error; true or false
+      loop_health:
+        window: 500  # sliding window of control periods the fraction is taken over; an integer in [10, 1e+06]
+        max_fraction: 0.5  # largest fraction of missed or overrun periods in the window before the trip; a finite value in (0, 1]
+        enabled: true  # trip on a broken real-time loop (realtime only); true or false
+      stop:
+        mode: quick_stop  # safe stop: brake and hold the coarse stage, hold the fine stage at neutral; or zero input; one of 'quick_stop', 'zero'
+        coarse_kd: 20.0  # quick stop: coarse brake gain on the coarse velocity; a finite value in [0, 10000] [s/m]
+        coarse_kp: 1000.0  # quick stop: coarse stiffness toward the hold position (where the stop began; only where the position is trusted: the controller's stops); a finite value in [0, 1e+07] [1/m]
+        fine_kp: 1000.0  # quick stop: fine-stage stiffness toward neutral; a finite value in [0, 1e+07] [1/m]
+        fine_kd: 7.0  # quick stop: fine-stage damping on the fine velocity; a finite value in [0, 10000] [s/m]
+      max_samples: 1000000  # largest number of samples (duration x rate; x plants for a sweep) of an offline run (simulate, sweep: ~1 kB each in memory); an integer in [1, 1e+08]
+      max_recorded_samples: 20000000  # largest number of samples of a recorded run (dualstage run: the bag streams to disk, the report loads ~0.2 kB per sample); an integer in [1, 1e+09]
 
 trajectory_generator:
   ros__parameters:

@@ -211,9 +211,16 @@ def _resolved_duration(cfg: Any) -> tuple[float, tuple[float, ...]]:
 
     gen = ReferenceGenerator(cfg.nominal.coarse, cfg.trajectory, t0=0.0)
     starts = tuple(float(s.t_start) for s in gen.segments)
-    if cfg.duration_s > 0.0:
-        return float(cfg.duration_s), starts
-    return float(gen.end_time + cfg.tail_s), starts
+    from ..core.limits import check_work
+
+    duration = float(cfg.duration_s) if cfg.duration_s > 0.0 else float(gen.end_time + cfg.tail_s)
+    # bounded work: the bag, the metrics and the plots grow with the samples
+    check_work(
+        f"recorded run of {duration:.6g} s at {cfg.control_rate_hz:g} Hz",
+        duration * cfg.control_rate_hz + 1,
+        cfg.limits.max_recorded_samples,
+    )
+    return duration, starts
 
 
 def _node_params(
@@ -831,6 +838,9 @@ def report(plan: RunPlan) -> dict[str, Any] | None:
     metrics: dict[str, Any] = compute_metrics(data, plan.cfg.settle_tolerance_m).to_dict()
     # the loop's timing over the move, from the bag (the same numbers as `dualstage report`)
     metrics.update(loop_timing_metrics(data.info))
+    from ..core.simulate import safety_report
+
+    metrics.update(safety_report(plan.cfg, data))  # the same keys as `dualstage simulate`
     plot_run(data, plan.out_dir, title=_title(plan))
     return metrics
 

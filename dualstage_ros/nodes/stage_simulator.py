@@ -70,6 +70,13 @@ from ..conversions import (
     move_start_from_msg,
 )
 from ..core.errors import ConfigurationError, DualStageError
+from ..core.limits import (
+    LimitsConfig,
+    LoopHealthMonitor,
+    MonitorResult,
+    TravelLimits,
+    stop_input,
+)
 from ..core.safety import (
     CommandCheck,
     EStopLatch,
@@ -119,6 +126,7 @@ class StageHostConfig:
     driver_params: Mapping[str, Any]
     wait_for_move_start: bool = False
     delay: DelayConfig = field(default_factory=DelayConfig)
+    limits: LimitsConfig = field(default_factory=LimitsConfig)
 
 
 class LatencyHistogram:
@@ -248,6 +256,7 @@ class StageSimulator(LifecycleNode):
                 {k: v[k] for k in dnames},
                 bool(v["wait_for_move_start"]),
                 from_flat(DelayConfig, {k: v[k] for k in v if k.startswith("delay.")}, "delay."),
+                from_flat(LimitsConfig, v, "limits.", strict=False),
             )
 
         self.params = ParameterGuard(
@@ -298,6 +307,7 @@ class StageSimulator(LifecycleNode):
         self.create_subscription(
             Float64MultiArray, "move_start", self._on_move_start, qos.MOVE_START
         )
+        self._envelope(self.cfg)
 
     # -- counters ---------------------------------------------------------------------------
     def _reset_counters(self) -> None:
@@ -547,7 +557,7 @@ class StageSimulator(LifecycleNode):
             u1, u2 = self._sched.input_for(self.k)
             if self.estop.active:
                 self.estop_ignored += 1
-                u1 = u2 = 0.0
+                u1, u2 = self._stop_input()  # the safe stop (quick stop or zero)
             elif u2 != 0.0 and self._stroke is not None:
                 u2 = self._clip_fine(u2)
             drv.write(u1, u2)
@@ -585,7 +595,7 @@ class StageSimulator(LifecycleNode):
             self.stats.latency(lat)
         if self.estop.active:
             self.estop_ignored += 1
-            plan = (0.0, 0.0)
+            plan = self._stop_input()  # the safe stop (quick stop or zero)
         pns = self.cfg.period_ns
         # the period of the answered sample on the stage's grid (no stamp: the newest sample)
         k_cmd = self._rt_k if stamp is None else (stamp - self._epoch0 + pns // 2) // pns
@@ -629,7 +639,8 @@ class StageSimulator(LifecycleNode):
         now = time.monotonic_ns()
         self.ticks += 1
         self.stats.tick(now)
-        if self._pub_stamp >= 0 and self._answered != self._pub_stamp:
+        missed = self._pub_stamp >= 0 and self._answered != self._pub_stamp
+        if missed:
             self.misses += 1
             self.stats.miss()
         expired = self._watchdog.expired(now) and self._pub_stamp >= 0
@@ -639,9 +650,8 @@ class StageSimulator(LifecycleNode):
             # watchdog_periods before the last one published (the stage's own sample clock: a
             # late tick of the stage, which the controller could not answer, is not a broken
             # loop; past the horizon the last pair holds)
-            hold = (self._pub_stamp >= 0 and self._sample_wd.expired(self._pub_stamp)) or (
-                self.estop.active
-            )
+            outage = self._pub_stamp >= 0 and self._sample_wd.expired(self._pub_stamp)
+            hold = outage or self.estop.active
             # simulated time follows the wall clock: a late tick integrates every period that
             # has passed, each with the input the horizon rule gives it (the newest command's
             # pair planned for that period, core.timing); each skipped period is an overrun
@@ -653,16 +663,28 @@ class StageSimulator(LifecycleNode):
                 n = 1 if n < 1 else min(n, 1000)
                 if n > 1:
                     self.overruns += n - 1
+                # loop health: overrun periods count; a miss counts only while commands come
+                # (no controller at all is an outage the watchdog handles)
+                self._loop_health(n - 1 + int(missed and not outage), n)
+                stop = self.estop.active  # latched (maybe just now): the safe-stop input
                 sched = self._sched
                 for j in range(n):
-                    u1, u2 = (0.0, 0.0) if hold else sched.input_for(self._rt_k + j)
-                    if u2 != 0.0 and self._stroke is not None:
-                        u2 = self._clip_fine(u2)
+                    if stop:
+                        u1, u2 = self._stop_input()
+                    else:
+                        u1, u2 = (0.0, 0.0) if hold else sched.input_for(self._rt_k + j)
+                        if u2 != 0.0 and self._stroke is not None:
+                            u2 = self._clip_fine(u2)
                     drv.write(u1, u2)
                     drv.advance(pns)
                 self._rt_k += n
-        elif expired:
-            drv.stop()
+        else:
+            if self._pub_stamp >= 0:
+                self._loop_health(int(missed and not expired), 1)
+            if self.estop.active and self._stopping:
+                drv.write(*self._stop_input())
+            elif expired or self.estop.active:
+                drv.stop()
         sample = drv.read()
         self._sample = sample
         # the sample time on the wall clock (epoch), as a hardware driver stamps it
@@ -750,7 +772,17 @@ class StageSimulator(LifecycleNode):
 
     # -- safety (issue 5) ----------------------------------------------------------------------
     def _account(self, sample: Any) -> None:
-        """Saturation and fine-stroke statistics of a published sample."""
+        """Saturation and fine-stroke statistics of a published sample; travel check (issue 9)."""
+        y1, y2 = sample.positions
+        if not self.travel.inside(y1, y2):
+            self._travel_trip(y1, y2)
+        prev = self._prev_meas
+        if prev is not None and not self.estop.active:
+            why = self.travel.check_speed(y1 - prev[1], (sample.stamp_ns - prev[0]) * 1e-9)
+            if why:
+                self._safe_stop("travel", why)
+        self._prev_meas_old = prev
+        self._prev_meas = (sample.stamp_ns, y1, y2)
         self.sampled += 1
         a = sample.applied
         if abs(a[0]) >= 1.0 or abs(a[1]) >= 1.0:
@@ -777,6 +809,71 @@ class StageSimulator(LifecycleNode):
             self.clipped += 1
         return out
 
+    # -- safety envelope (issue 9, core.limits) --------------------------------------------
+    def _envelope(self, cfg: StageHostConfig) -> None:
+        """(Re)build the travel limits and the loop-health monitor of ``cfg.limits``."""
+        self.travel = TravelLimits(cfg.limits.travel)
+        old = getattr(self, "loop_health", None)
+        if old is None or old.config != cfg.limits.loop_health:
+            self.loop_health = LoopHealthMonitor(cfg.limits.loop_health)
+            if old is not None and old.latched:  # a new window must prove the loop healthy
+                self.loop_health.latched, self.loop_health.reason = True, old.reason
+        if not hasattr(self, "trips"):
+            self.trips: dict[str, int] = {}
+            self._prev_meas: tuple[int, float, float] | None = None
+            self._prev_meas_old: tuple[int, float, float] | None = None
+            self._stopping = False  # the safe stop in progress is a quick stop (module doc)
+
+    def _stop_input(self) -> tuple[float, float]:
+        """Input while latched: the quick stop of ``limits.stop`` from the last sample (braking
+        the coarse stage, the fine stage held at neutral), or zero."""
+        if not self._stopping:
+            return 0.0, 0.0
+        s = self._sample
+        vel = s.velocities
+        if vel is None:  # position-only driver: velocities from the last two samples
+            prev = self._prev_meas_old
+            if prev is None or s.stamp_ns <= prev[0]:
+                return 0.0, 0.0
+            dt = (s.stamp_ns - prev[0]) * 1e-9
+            vel = ((s.positions[0] - prev[1]) / dt, (s.positions[1] - prev[2]) / dt)
+        return stop_input(
+            self.cfg.limits.stop, vel[0], s.positions[1], vel[1], self.cfg.safety.command_limit
+        )
+
+    def _safe_stop(self, kind: str, reason: str) -> None:
+        """Latch the e-stop with ``reason``: zero input now (driver.stop), then the quick stop of
+        ``limits.stop`` while latched (travel); counted per kind."""
+        new = self.estop.trip(reason)
+        self._u = (0.0, 0.0)
+        if self.driver is not None:
+            self.driver.stop()
+        if new:
+            # a broken loop (loop health) cannot be trusted to brake: zero input
+            self._stopping = kind == "travel"
+        if new:
+            self.trips[kind] = self.trips.get(kind, 0) + 1
+            self.get_logger().error(f"SAFE STOP ({kind}): {reason}; latched until ~/reset")
+
+    def _travel_trip(self, y1: float, y2: float) -> None:
+        res, which, value = self.travel.check_position(y1, y2)
+        if not res.ok:
+            self._safe_stop("travel", self.travel.reason(f"measured {which}", value, res))
+
+    def _loop_health(self, bad: int, periods: int) -> None:
+        """Realtime: one tick covering ``periods`` control periods, ``bad`` of them missed."""
+        if self.loop_health.update(bad, periods) is MonitorResult.TRIPPED:
+            self._safe_stop("loop_health", self.loop_health.reason)
+
+    def _reset_refusal(self) -> str | None:
+        """Why ``~/reset`` must not release the latch now (the cause persists), or None."""
+        y1, y2 = self._sample.positions if self.driver is not None else (0.0, 0.0)
+        res, which, value = self.travel.check_position(y1, y2)
+        if not res.ok:
+            return "cause persists: " + self.travel.reason(f"measured {which}", value, res)
+        why = self.loop_health.reset()
+        return None if why is None else "cause persists: " + why
+
     def _on_emergency_stop(self, request: Any, response: Any) -> Any:
         """``~/emergency_stop``: zero the output now and latch until ``~/reset``."""
         new = self.estop.trip("emergency_stop service")
@@ -792,8 +889,16 @@ class StageSimulator(LifecycleNode):
         return response
 
     def _on_estop_reset(self, request: Any, response: Any) -> Any:
-        """``~/reset``: release the emergency-stop latch (commands are applied again)."""
+        """``~/reset``: release the emergency-stop latch (commands are applied again); refused
+        with the reason while its cause persists (outside the travel, loop still unhealthy)."""
+        why = self._reset_refusal() if self.estop.active else None
+        if why is not None:
+            self.get_logger().warning(f"~/reset refused: {why}")
+            response.success = False
+            response.message = f"reset refused: {why}"
+            return response
         was = self.estop.reset()
+        self._stopping = False
         if was:
             self.get_logger().warning("emergency stop released by ~/reset")
         response.success = True
@@ -818,12 +923,19 @@ class StageSimulator(LifecycleNode):
                 "republished": self.republished,
                 "clipped_into_stop": self.clipped,
                 "estop_ignored": self.estop_ignored,
+                "travel_min_m": self.travel.min_m,
+                "travel_max_m": self.travel.max_m,
+                "travel_trips": self.trips.get("travel", 0),
+                "loop_health_trips": self.trips.get("loop_health", 0),
+                "loop_health_fraction": self.loop_health.fraction,
+                "loop_health_max_fraction": self.loop_health.config.max_fraction,
             },
         )
         return [health_status(self.get_fully_qualified_name(), health)]
 
     def _on_params(self, cfg: StageHostConfig, names: tuple[str, ...]) -> None:
         self.cfg = cfg
+        self._envelope(cfg)
         if self.driver is not None:
             self._watchdog = Watchdog(cfg.safety.watchdog_periods, cfg.period_ns)
             self._sample_wd = Watchdog(cfg.safety.watchdog_periods, cfg.period_ns)
