@@ -73,6 +73,7 @@ NODE_ONLY_PARAMETERS: dict[str, tuple[str, ...]] = {
         "wait_for_recorder",
         "arm_periods",
         "arm_timeout_s",
+        "arm_timeout_action",
         "arm_max_latency_periods",
         "start_lead_periods",
         "start_when_subscribed",

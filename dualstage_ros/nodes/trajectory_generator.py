@@ -16,8 +16,9 @@ Start gate (``core.arming``, docs/nodes.md "Arm before moving"): the first move 
 
 - realtime: the loop is armed, ``arm_periods`` clean consecutive periods (each state answered
   by a ``command`` before the next state, stamps on the grid, each state received within
-  ``arm_max_latency_periods`` of its stamp); after ``arm_timeout_s`` without it the move starts
-  anyway with a warning (``armed = 0`` in the event; 0 = wait for ever);
+  ``arm_max_latency_periods`` of its stamp); after ``arm_timeout_s`` without it the loop is
+  reported as not on time (error log) and, with ``arm_timeout_action = hold`` (default), the
+  stage stays at rest until the loop arms; ``start`` moves anyway (``armed = 0`` in the event);
 - ``start_when_subscribed`` (``"topic[:count], ..."``): that many subscribers other than the
   loop's own nodes are matched on each topic (a ``ros2 bag record``, Foxglove);
 - ``wait_for_start``: the ``~/start`` service (std_srvs/Trigger) was called.
@@ -104,6 +105,7 @@ class TrajectoryNodeConfig:
     wait_for_recorder: bool = False
     arming: ArmingConfig | None = None  # None: lockstep (no arming)
     arm_timeout_s: float = 10.0
+    arm_timeout_action: str = "hold"
     start_when_subscribed: tuple[tuple[str, int], ...] = ()
     wait_for_start: bool = False
     limits: LimitsConfig = field(default_factory=LimitsConfig)
@@ -148,11 +150,18 @@ def _specs() -> dict[str, Any]:
     specs["arm_timeout_s"] = node_spec(
         "arm_timeout_s",
         10.0,
-        "realtime: start anyway (with a warning) when the loop has not armed after this wall "
-        "time from its first state (0 = wait for ever)",
+        "realtime: after this wall time from the first state without arming, report the loop "
+        "as not on time (error log) and apply arm_timeout_action (0 = never)",
         unit="s",
         lo=0.0,
         hi=3600.0,
+    )
+    specs["arm_timeout_action"] = node_spec(
+        "arm_timeout_action",
+        "hold",
+        "realtime, loop not armed after arm_timeout_s: 'hold' keeps the stage at rest (the move "
+        "starts once the loop is on time; safe default), 'start' moves anyway on the late loop",
+        choices=("hold", "start"),
     )
     specs["arm_max_latency_periods"] = node_spec(
         "arm_max_latency_periods",
@@ -215,6 +224,7 @@ def _build(v: Mapping[str, Any]) -> TrajectoryNodeConfig:
         wait_for_recorder=bool(v["wait_for_recorder"]),
         arming=arming,
         arm_timeout_s=float(v["arm_timeout_s"]),
+        arm_timeout_action=str(v["arm_timeout_action"]),
         start_when_subscribed=parse_subscriber_list(str(v["start_when_subscribed"])),
         wait_for_start=bool(v["wait_for_start"]),
         limits=limits,
@@ -299,6 +309,7 @@ class TrajectoryGenerator(Node):
         self._k_pub: int | None = None  # realtime: grid index of the newest sample published
         self._held_tick: int | None = None
         self._gate_log_mono = 0
+        self._arm_err_mono = 0
         self._event_msg = make_move_start()
         self._pub_event = self.create_publisher(Float64MultiArray, "move_start", qos.MOVE_START)
         self.create_service(Trigger, "~/start", self._on_start)
@@ -339,11 +350,18 @@ class TrajectoryGenerator(Node):
         if arm is not None and not armed and self._first_state_mono is not None:
             limit = self.cfg.arm_timeout_s
             if limit > 0.0 and mono - self._first_state_mono > limit * 1e9:
-                self.get_logger().warning(
-                    f"the loop did not arm within arm_timeout_s = {limit:g} s: starting anyway "
-                    f"({arm.summary()})"
-                )
-                armed = True
+                if self.cfg.arm_timeout_action == "start":
+                    self.get_logger().warning(
+                        f"the loop did not arm within arm_timeout_s = {limit:g} s: starting "
+                        f"anyway (arm_timeout_action = start; {arm.summary()})"
+                    )
+                    armed = True
+                elif mono - self._arm_err_mono > 2_000_000_000:
+                    self._arm_err_mono = mono
+                    self.get_logger().error(
+                        f"the loop is not on time after arm_timeout_s = {limit:g} s: first move "
+                        f"held at rest until it arms (arm_timeout_action = hold; {arm.summary()})"
+                    )
         if arm is not None and arm.last_stamp_ns < 0:
             armed = False  # no state yet: no grid to start on
         external = self.external_subscribers() if self.cfg.start_when_subscribed else {}
