@@ -33,7 +33,7 @@
         margin_m: 0.001  # tolerance of the measured-position check beyond the limits (the coarse stage sits up to the fine stroke off the end point, and may overshoot a target on the limit); a finite value in [0, 1] [m]
         max_speed_mps: 10.0  # largest plausible measured coarse speed |y1(k) - y1(k-1)| / dt (the reference stays below alpha b1/a1 = 4.6 m/s): beyond it the measurement is not believed (safe stop); a finite value > 0 [m/s]
       following_error:
-        moving_m: 0.05  # end-point following-error window while the reference moves (and for settle_s after); a finite value > 0 [m]
+        moving_m: 0.002  # end-point following-error window while the reference moves (and for settle_s after); a finite value > 0 [m]
         rest_m: 0.002  # end-point following-error window with the reference at rest (after settle_s, once the error has stayed within it for settle_s); a finite value > 0 [m]
         coarse_m: 0.0  # coarse-stage window on |r - y1| (what the fine stage must absorb): set below the fine stroke to trip before the fine stage reaches its stop; 0 = off; a finite value >= 0 [m]
         time_s: 0.0004  # time the error must stay beyond a window before the trip (0 = first sample); a finite value in [0, 10] [s]

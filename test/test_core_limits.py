@@ -272,7 +272,7 @@ def test_simulate_says_when_the_nodes_would_trip() -> None:
     cfg = dataclasses.replace(base, plant=weak)
     data = simulate(cfg)
     verdict = safety_verdict(cfg, data)
-    assert "following error |e|" in verdict.trip and "moving_m = 0.05 m" in verdict.trip
+    assert "following error |e|" in verdict.trip and "moving_m = 0.002 m" in verdict.trip
     e = abs(data.yr - data.y1 - data.y2)
     k = round(verdict.t_trip_s / cfg.dt)
     window = cfg.limits.following_error.moving_m

@@ -101,7 +101,7 @@ class FollowingErrorConfig:
     sizes the windows from the measured nominal errors)."""
 
     moving_m: float = param(
-        0.05,
+        0.002,
         "end-point following-error window while the reference moves (and for settle_s after)",
         unit="m",
         lo=0.0,
