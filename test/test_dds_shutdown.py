@@ -271,8 +271,8 @@ def _run_launcher_trial(t: RunTrial) -> None:
     out = t.tmp / "run"
     argv = [str(BIN / "dualstage"), "run", "--out", str(out), "--domain-id", str(t.domain)]
     argv += ["--duration", "600", "--timeout", "120", "--mode", t.mode, "--quiet"]
-    if t.mode == "realtime":
-        argv += ["--config", str(CONFIG_RT)]
+    if t.mode == "realtime":  # 500 Hz: the recommended layout there is four processes
+        argv += ["--rate", "500"]
     proc = subprocess.Popen(
         argv,
         env=ros_env(t.domain),
