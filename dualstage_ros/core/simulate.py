@@ -179,20 +179,7 @@ def simulate(cfg: SimConfig) -> RunData:
         rec_add((m.y1, m.y2, r.position, r.velocity, r.acceleration, u[0], u[1], p[0], p[1]))
         flat_add(out.internals)
 
-    arr = np.array(rec, dtype=np.float64).reshape(n, 9)
-    return RunData(
-        t=(np.arange(n, dtype=np.int64) * dt_ns * 1e-9).astype(np.float64),
-        y1=arr[:, 0].copy(),
-        y2=arr[:, 1].copy(),
-        yr=arr[:, 2].copy(),
-        vr=arr[:, 3].copy(),
-        ar=arr[:, 4].copy(),
-        u=arr[:, 5:7].copy(),
-        internals=np.array(flat, dtype=np.float64).reshape(n, len(labels)),
-        internal_labels=labels,
-        psi=arr[:, 7:9].copy(),
-        info=_run_info(cfg, ref),
-    )
+    return _run_data(rec, flat, n, labels, dt_ns, _run_info(cfg, ref))
 
 
 def _simulate_delayed(
@@ -247,6 +234,20 @@ def _simulate_delayed(
             rec.extend((m.y1, m.y2, r.position, r.velocity, r.acceleration, c1, c2, p[0], p[1]))
             flat.extend(internals)
             k += 1
+    return _run_data(rec, flat, n, labels, dt_ns, _run_info(cfg, ref))
+
+
+
+def _run_data(
+    rec: list[float],
+    flat: list[float],
+    n: int,
+    labels: tuple[str, ...],
+    dt_ns: int,
+    info: dict[str, float],
+) -> RunData:
+    """RunData of ``n`` samples from the flat records ``(y1, y2, yr, vr, ar, u1, u2, psi1, psi2)``
+    and the controller internals (``labels``), sample times ``k * dt_ns`` [ns] in seconds."""
     arr = np.array(rec, dtype=np.float64).reshape(n, 9)
     return RunData(
         t=(np.arange(n, dtype=np.int64) * dt_ns * 1e-9).astype(np.float64),
@@ -259,9 +260,8 @@ def _simulate_delayed(
         internals=np.array(flat, dtype=np.float64).reshape(n, len(labels)),
         internal_labels=labels,
         psi=arr[:, 7:9].copy(),
-        info=_run_info(cfg, ref),
+        info=info,
     )
-
 
 def _run_info(cfg: SimConfig, ref: ReferenceGenerator | _StepReference) -> dict[str, float]:
     info: dict[str, float] = {
