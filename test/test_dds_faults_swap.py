@@ -129,6 +129,10 @@ def test_minimal_replacement_stage_process(
 ) -> None:
     gains = CONTROLLER_500HZ if rate == 500.0 else CONTROLLER_1KHZ
     gains = (*gains, "rt_priority:=20")  # SCHED_FIFO where permitted: timing off the shared load
+    # the minimal stage ignores the move start (arm_periods 0 below): the move can begin with the
+    # stage a whole move behind the reference, which the following-error trip (2 mm) rightly
+    # stops; this test is about the topic contract, so the trip is off here (test_dds_safety)
+    gains = (*gains, "limits.following_error.enabled:=false")
     out = tmp_path / "minimal_stage.json"
     with Probe(DOMAIN) as probe:
         sup.start(

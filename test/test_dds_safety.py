@@ -234,7 +234,7 @@ def test_overloaded_loop_trips_loop_health(env: tuple[Supervisor, Probe, Path]) 
     assert all(e == (0.0, 0.0) for e in probe.efforts[n_diag:])  # safe stop held
     res = probe.call_trigger("/stage_simulator/reset")
     assert not res.success and "cause persists: loop health" in res.message, res.message  # type: ignore[attr-defined]
-    # the overload ends (driver step 1500); after a full healthy window reset is accepted
+    # the overload ends (SlowStage.SLOW_UNTIL); after a full healthy window reset is accepted
     end = time.monotonic() + 30.0
     while time.monotonic() < end:
         probe.spin_for(0.5)
