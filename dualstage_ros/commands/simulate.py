@@ -153,7 +153,7 @@ _ROWS: tuple[tuple[str, str, float, str], ...] = (
 #: loop timing rows (``dualstage run`` / ``report``: from the bag), shown when present
 _TIMING_ROWS: tuple[tuple[str, str, float, str], ...] = (
     ("deadline_misses", "deadline misses", 1.0, ""),
-    ("deadline_miss_fraction", "deadline misses", 100.0, "%"),
+    ("deadline_miss_fraction", "deadline miss fraction", 100.0, "%"),
     ("overruns", "overruns (skipped periods)", 1.0, ""),
     ("latency_p50_ms", "latency p50", 1.0, "ms"),
     ("latency_p99_ms", "latency p99", 1.0, "ms"),
