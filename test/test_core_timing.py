@@ -52,6 +52,17 @@ def test_schedule_applies_the_pair_of_each_period_and_holds_the_last() -> None:
     assert s.input_for(6) == (0.7, 0.8)
 
 
+def test_schedule_says_how_far_a_period_lies_past_the_horizon() -> None:
+    s = InputSchedule(0)
+    assert s.past_horizon(3) is None  # nothing received
+    s.push(5, [0.1, 0.2, 0.3, 0.4, 0.5, 0.6])  # H = 3: periods 5, 6, 7 planned
+    assert s.past_horizon(4) is None  # not in effect yet
+    assert [s.past_horizon(m) for m in (5, 7, 8, 12)] == [-2, 0, 1, 5]
+    d = InputSchedule(1)
+    d.push(0, [0.1, 0.0, 0.2, 0.0])  # D = 1, H = 2: periods 1, 2 planned
+    assert [d.past_horizon(m) for m in (0, 1, 2, 3)] == [None, -1, 0, 1]
+
+
 def test_schedule_delay_shifts_every_command_by_d_periods() -> None:
     s = InputSchedule(1)
     s.push(0, [0.1, 0.0, 0.2, 0.0])

@@ -53,8 +53,41 @@ def test_loop_that_cannot_arm_holds_the_stage_at_rest(tmp_path: Path) -> None:
     start = float(cfg["trajectory_generator"]["ros__parameters"]["start_position_m"])
     target = float(cfg["trajectory_generator"]["ros__parameters"]["targets_m"][0])
     dev = np.abs(y_arr - start)
-    # held at rest: the perturbation set's disturbances still act (transients of a few tens of
-    # um at 1 kHz gains), but the stage never heads for the target: every excursion is below
-    # 1 % of the move, and the hold settles back onto the start (encoder counts, friction)
-    assert np.max(dev) < 0.01 * abs(target - start), np.max(dev)
-    assert np.max(dev[-200:]) < 5e-6, np.max(dev[-200:])
+    trip = _stage_trip(out / "bag")
+    if trip is None:
+        # held at rest: the perturbation set's disturbances still act (transients of a few tens
+        # of um at 1 kHz gains), but the stage never heads for the target: every excursion is
+        # below 1 % of the move, and the hold settles back onto the start (encoder counts,
+        # friction)
+        assert np.max(dev) < 0.01 * abs(target - start), np.max(dev)
+        assert np.max(dev[-200:]) < 5e-6, np.max(dev[-200:])
+        return
+    # a loaded machine may break the loop while it waits (loop health): the stage's quick stop
+    # then holds the coarse stage where the stop began and the fine stage at neutral against the
+    # perturbation set's largest forces, so the end point stays within their static deflection
+    # (|F1| / coarse_kp + |F2| / fine_kp, plus the 1 % of the hold before the trip): never
+    # heading for the target, never drifting away (zero input drifts ~28 mm/s here)
+    assert "loop health" in trip, trip
+    stop = cfg["/**"]["ros__parameters"]["limits"]["stop"]
+    pert = cfg["stage_simulator"]["ros__parameters"]["perturbation"]
+    f1 = abs(pert["coarse"]["step"]["amplitude"]) + abs(pert["coarse"]["sine"]["amplitude"])
+    f2 = abs(pert["fine"]["step"]["amplitude"]) + abs(pert["fine"]["sine"]["amplitude"])
+    bound = f1 / stop["coarse_kp"] + f2 / stop["fine_kp"] + 0.01 * abs(target - start)
+    assert np.max(dev) < bound, (np.max(dev), bound, trip)
+
+
+def _stage_trip(bag: Path) -> str | None:
+    """The stage's latched e-stop reason on the bag's /diagnostics (None: it never tripped)."""
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    with AnyReader([bag], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
+        conns = [c for c in reader.connections if c.topic == "/diagnostics"]
+        for conn, _t, raw in reader.messages(connections=conns):
+            for st in reader.deserialize(raw, conn.msgtype).status:
+                if "stage_simulator" not in st.name:
+                    continue
+                for kv in st.values:
+                    if kv.key == "estop" and kv.value:
+                        return str(kv.value)
+    return None

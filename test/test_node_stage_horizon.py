@@ -5,6 +5,7 @@ the test (no sleeping): the late tick is deterministic."""
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Iterator
 from typing import Any
 
@@ -131,11 +132,17 @@ def test_late_answer_applies_the_previous_commands_next_pair(
         node._on_tick()  # the answer to sample 1 is late: period 1 gets command 0's pair 1
         assert writes == [(0.1, 0.0), (0.2, 0.0)]
         assert node.misses == 1
-        # a controller that stops answering: zero after watchdog_periods published samples
+        # a controller that stops answering: after watchdog_periods published samples the
+        # stage's quick stop (communication loss) brakes the drift the pairs left: against the
+        # motion, shrinking as the stage comes to rest, the fine stage held at neutral
         for _ in range(20):
             fake.advance(PERIOD_NS)
             node._on_tick()
-        assert writes[-1] == (0.0, 0.0)
         assert (0.3, 0.0) in writes  # the horizon's last pair held until then
+        n_hold = max(i for i, w in enumerate(writes) if w == (0.3, 0.0))
+        braking = writes[n_hold + 1 :]
+        assert braking, writes
+        assert all(u1 < 0.0 and u2 == 0.0 for u1, u2 in braking), braking
+        assert all(abs(b[0]) < abs(a[0]) for a, b in itertools.pairwise(braking)), braking
     finally:
         node.destroy_node()

@@ -237,7 +237,6 @@ def _simulate_delayed(
     return _run_data(rec, flat, n, labels, dt_ns, _run_info(cfg, ref))
 
 
-
 def _run_data(
     rec: list[float],
     flat: list[float],
@@ -262,6 +261,7 @@ def _run_data(
         psi=arr[:, 7:9].copy(),
         info=info,
     )
+
 
 def _run_info(cfg: SimConfig, ref: ReferenceGenerator | _StepReference) -> dict[str, float]:
     info: dict[str, float] = {

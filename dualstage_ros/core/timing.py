@@ -112,6 +112,15 @@ class InputSchedule:
         """Commands held."""
         return len(self._cmds)
 
+    def past_horizon(self, m: int) -> int | None:
+        """Periods by which period ``m`` lies past the last pair of the command in effect
+        (``m - k - D - (H - 1)``; <= 0: a planned pair drives it); None before any command."""
+        d = self.delay
+        for k, pairs in reversed(self._cmds):
+            if k + d <= m:
+                return m - k - d - (len(pairs) // 2 - 1)
+        return None
+
     def input_for(self, m: int, default: tuple[float, float] = (0.0, 0.0)) -> tuple[float, float]:
         """Input of period ``m``: newest command ``k`` with ``k + D <= m``, pair
         ``min(m - k - D, H - 1)``; ``default`` (zero) before any."""

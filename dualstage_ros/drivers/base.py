@@ -95,7 +95,8 @@ class StageDriver(ABC):
 
     @abstractmethod
     def stop(self) -> None:
-        """Safe stop: zero the output now. Idempotent."""
+        """Safe stop: zero the output now (and, for a loaded axis, the drive's brake or quick
+        stop, so it does not drift). Idempotent."""
 
     def close(self) -> None:  # noqa: B027 - optional
         """Release the device. The host calls :meth:`stop` first."""

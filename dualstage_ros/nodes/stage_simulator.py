@@ -27,7 +27,10 @@ tick integrates the last period with the newest valid command (ZOH over the peri
 lockstep), then publishes the new state stamped with the wall clock (``time.time_ns()``). A tick
 at which no command answered the previous state is a deadline miss (the newest command is kept);
 state -> command latency is measured per command (the command echoes the state stamp). More
-than ``watchdog_periods`` periods without a valid command hold zero input. Hardware drivers
+than ``watchdog_periods`` periods without a valid command apply the quick stop of ``limits.stop``
+(braked and held where the outage began; a late tick passing the horizon's last pair by more than
+``watchdog_periods`` brakes from there, computed every simulated period from the drive's own
+state, as a drive's communication-loss reaction on its own clock). Hardware drivers
 (``simulated = False``) get each valid command written at once and are read at each tick.
 
 ``wait_for_move_start`` (the launcher sets it): the trajectory generator's ``move_start`` event
@@ -44,6 +47,7 @@ reliable, transient local: ``dualstage run`` reads its loop statistics from it) 
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 from collections.abc import Mapping, Sequence
@@ -89,7 +93,7 @@ from ..core.simulate import period_ns
 from ..core.spec import ParamSpec, flat_specs, from_flat
 from ..core.timing import DelayConfig, InputSchedule
 from ..diagnostics import DiagnosticsPublisher, LoopStats, NodeHealth, health_status
-from ..drivers.base import DriverError, StageDriver, load_driver
+from ..drivers.base import DriverError, StageDriver, StageSample, load_driver
 from ..params import ParameterGuard, _overrides, node_spec
 from ._common import (
     LocalBus,
@@ -651,7 +655,6 @@ class StageSimulator(LifecycleNode):
             # late tick of the stage, which the controller could not answer, is not a broken
             # loop; past the horizon the last pair holds)
             outage = self._pub_stamp >= 0 and self._sample_wd.expired(self._pub_stamp)
-            hold = outage or self.estop.active
             # simulated time follows the wall clock: a late tick integrates every period that
             # has passed, each with the input the horizon rule gives it (the newest command's
             # pair planned for that period, core.timing); each skipped period is an overrun
@@ -667,17 +670,35 @@ class StageSimulator(LifecycleNode):
                 # (no controller at all is an outage the watchdog handles)
                 self._loop_health(n - 1 + int(missed and not outage), n)
                 stop = self.estop.active  # latched (maybe just now): the safe-stop input
+                if outage and not self._in_outage and not stop:
+                    self._hold_here(self._sample)  # no commands: the quick stop holds it here
+                # a latched quick stop or an outage brakes on the drive's own clock: every
+                # period from the simulated drive's own sample (not the tick's, n periods old)
+                brake = (stop and self._stopping) or (outage and not stop)
                 sched = self._sched
+                wd_n = self.cfg.safety.watchdog_periods
                 for j in range(n):
-                    if stop:
-                        u1, u2 = self._stop_input()
+                    past = sched.past_horizon(self._rt_k + j) if n > 1 else None
+                    if not (brake or stop) and past is not None and past > wd_n:
+                        # a long tick: more than watchdog_periods past the horizon's last pair
+                        # the drive stops itself (its communication-loss reaction, on its own
+                        # clock), rather than holding that pair open loop
+                        brake = outage = True
+                        self._hold_here(drv.read())
+                    if brake:
+                        s = drv.read()
+                        u1, u2 = self._brake(s, self._brake_prev)
+                        self._brake_prev = (s.stamp_ns, s.positions[0], s.positions[1])
+                    elif stop:
+                        u1, u2 = 0.0, 0.0  # ~/emergency_stop: output off
                     else:
-                        u1, u2 = (0.0, 0.0) if hold else sched.input_for(self._rt_k + j)
+                        u1, u2 = sched.input_for(self._rt_k + j)
                         if u2 != 0.0 and self._stroke is not None:
                             u2 = self._clip_fine(u2)
                     drv.write(u1, u2)
                     drv.advance(pns)
                 self._rt_k += n
+                self._in_outage = outage
         else:
             if self._pub_stamp >= 0:
                 self._loop_health(int(missed and not expired), 1)
@@ -823,23 +844,41 @@ class StageSimulator(LifecycleNode):
             self._prev_meas: tuple[int, float, float] | None = None
             self._prev_meas_old: tuple[int, float, float] | None = None
             self._stopping = False  # the safe stop in progress is a quick stop (module doc)
+            # coarse position [m] the quick stop holds (where the stop or outage began)
+            self._hold_y1: float | None = None
+            self._in_outage = False
+            # the simulated drive's previous sample while braking (its own stamp axis)
+            self._brake_prev: tuple[int, float, float] | None = None
 
     def _stop_input(self) -> tuple[float, float]:
-        """Input while latched: the quick stop of ``limits.stop`` from the last sample (braking
-        the coarse stage, the fine stage held at neutral), or zero."""
+        """Input while latched: the quick stop of ``limits.stop`` (:meth:`_brake`) from the last
+        sample, or zero (the ``~/emergency_stop`` service)."""
         if not self._stopping:
             return 0.0, 0.0
-        s = self._sample
+        return self._brake(self._sample, self._prev_meas_old)
+
+    def _brake(self, s: StageSample, prev: tuple[int, float, float] | None) -> tuple[float, float]:
+        """The quick stop of ``limits.stop`` from sample ``s``: brake the coarse stage and hold it
+        at ``_hold_y1`` (where the stop began), the fine stage at neutral (core.limits.stop_input).
+        ``prev`` = (stamp [ns], y1, y2) of the sample before, for position-only drivers."""
         vel = s.velocities
         if vel is None:  # position-only driver: velocities from the last two samples
-            prev = self._prev_meas_old
             if prev is None or s.stamp_ns <= prev[0]:
                 return 0.0, 0.0
             dt = (s.stamp_ns - prev[0]) * 1e-9
             vel = ((s.positions[0] - prev[1]) / dt, (s.positions[1] - prev[2]) / dt)
+        hold = self._hold_y1
+        err = None if hold is None else s.positions[0] - hold
         return stop_input(
-            self.cfg.limits.stop, vel[0], s.positions[1], vel[1], self.cfg.safety.command_limit
-        )
+            self.cfg.limits.stop, vel[0], s.positions[1], vel[1], self.cfg.safety.command_limit,
+            hold_error_m=err if err is not None and math.isfinite(err) else None,
+        )  # fmt: skip
+
+    def _hold_here(self, sample: StageSample | None) -> None:
+        """Hold the coarse stage where ``sample`` has it (the start of a stop or an outage)."""
+        y1 = sample.positions[0] if sample is not None else math.nan
+        self._hold_y1 = y1 if math.isfinite(y1) else None
+        self._brake_prev = None
 
     def _safe_stop(self, kind: str, reason: str) -> None:
         """Latch the e-stop with ``reason``: zero input now (driver.stop), then the quick stop of
@@ -849,9 +888,13 @@ class StageSimulator(LifecycleNode):
         if self.driver is not None:
             self.driver.stop()
         if new:
-            # a broken loop (loop health) cannot be trusted to brake: zero input
-            self._stopping = kind == "travel"
-        if new:
+            # the drive's quick stop, on the stage's own clock and measurement (module doc); a
+            # hardware drive whose loop broke (loop health) gets stop() only: its own quick stop
+            drv = self.driver
+            self._stopping = kind != "loop_health" or drv is None or drv.simulated
+            # a travel or speed trip distrusts the measured position (a drifting encoder): the
+            # brake acts on the velocity only; a broken loop's position is good: held there
+            self._hold_here(self._sample if drv is not None and kind != "travel" else None)
             self.trips[kind] = self.trips.get(kind, 0) + 1
             self.get_logger().error(f"SAFE STOP ({kind}): {reason}; latched until ~/reset")
 
@@ -899,6 +942,7 @@ class StageSimulator(LifecycleNode):
             return response
         was = self.estop.reset()
         self._stopping = False
+        self._hold_y1 = None
         if was:
             self.get_logger().warning("emergency stop released by ~/reset")
         response.success = True
