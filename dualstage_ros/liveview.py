@@ -35,8 +35,10 @@ per channel from the first one; ``N = 1`` (default) forwards every sample. Low-r
 from __future__ import annotations
 
 import json
+import logging
 import math
 import struct
+import time
 from collections import OrderedDict
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -52,6 +54,7 @@ __all__ = [
     "ChannelSpec",
     "Decimator",
     "DerivedChannels",
+    "LogRateLimit",
     "TopicSpec",
     "coerce_parameter",
     "contract_channels",
@@ -222,6 +225,50 @@ class Decimator:
         if self._count >= self.n:
             self._count = 0
         return keep
+
+
+class LogRateLimit(logging.Filter):
+    """Let through at most ``burst`` records per ``interval_s`` [s] (per logger name); the first
+    record after a suppressed stretch says how many were dropped. Bounds the log of a server
+    whose library writes one line per malformed client request (a flood of them cannot fill the
+    disk or slow the process with logging). ``clock``: seconds, monotonic."""
+
+    def __init__(
+        self,
+        burst: int = 10,
+        interval_s: float = 60.0,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        super().__init__()
+        if isinstance(burst, bool) or not isinstance(burst, int) or burst < 1:
+            raise ConfigurationError(f"log burst = {burst!r}: expected an integer >= 1")
+        if not (interval_s > 0.0 and math.isfinite(interval_s)):
+            raise ConfigurationError(
+                f"log interval_s = {interval_s!r}: expected a finite value > 0 [s]"
+            )
+        self.burst = burst
+        self.interval_s = interval_s
+        self._clock = clock
+        # logger name -> [window start, records let through, records dropped]
+        self._state: dict[str, list[float]] = {}
+        self.dropped = 0
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        now = self._clock()
+        st = self._state.get(record.name)
+        if st is None or now - st[0] >= self.interval_s:
+            dropped = 0 if st is None else int(st[2])
+            self._state[record.name] = [now, 1.0, 0.0]
+            if dropped:
+                record.msg = f"{record.getMessage()} ({dropped} similar messages suppressed)"
+                record.args = ()
+            return True
+        if st[1] < self.burst:
+            st[1] += 1.0
+            return True
+        st[2] += 1.0
+        self.dropped += 1
+        return False
 
 
 _U32 = struct.Struct("<I")

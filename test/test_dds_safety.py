@@ -52,20 +52,17 @@ def _start(
     stage: tuple[str, ...] = (),
     traj: tuple[str, ...] = (),
     ctrl: tuple[str, ...] = (),
+    mode: str = "realtime",
 ) -> None:
-    sup.start(
-        "pcsmc_controller",
-        node_argv("pcsmc_controller", *CONTROLLER_500HZ, RT, *ctrl, rate=RATE, workdir=work),
-    )
+    kw = {"rate": RATE, "workdir": work, "mode": mode}
+    sup.start("pcsmc_controller", node_argv("pcsmc_controller", *CONTROLLER_500HZ, RT, *ctrl, **kw))
     sup.start(
         "trajectory_generator",
-        node_argv("trajectory_generator", "targets_m:=[0.0]", RT, *traj, rate=RATE, workdir=work),
+        node_argv("trajectory_generator", "targets_m:=[0.0]", RT, *traj, **kw),
     )
     sup.start(
         "stage_simulator",
-        node_argv(
-            "stage_simulator", "perturbation.enabled:=false", RT, *stage, rate=RATE, workdir=work
-        ),
+        node_argv("stage_simulator", "perturbation.enabled:=false", RT, *stage, **kw),
     )
 
 
@@ -107,7 +104,11 @@ def _fine_stop(probe: Probe, upto: int | None = None) -> float:
 
 def test_hostile_goals_refused_before_planning(env: tuple[Supervisor, Probe, Path]) -> None:
     sup, probe, work = env
-    _start(sup, work)
+    # lockstep: the refusals do not depend on the loop's timing (the trajectory node refuses
+    # before planning in either mode), and the valid goal at the end is then reached whatever
+    # this machine's wall-clock timing (its vCPUs stall for 2-12 ms several times a second,
+    # BENCHMARKS.md "Machine floor": a realtime loop here may rightly trip on its loop health)
+    _start(sup, work, mode="lockstep")
     goal = _running(probe)
     from std_msgs.msg import Float64
 

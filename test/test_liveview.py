@@ -329,3 +329,30 @@ def test_json_bytes_round_trips_the_derived_messages() -> None:
     d.on_reference(_ref(10, 1e-3, 0.5, -2.0))
     for _, msg, _ in d.on_joint_states(_js(11, 0.7e-3, 1.1e-6)):
         assert json.loads(liveview.json_bytes(msg)) == msg
+
+
+def test_log_rate_limit_bounds_a_flood_and_reports_what_it_dropped() -> None:
+    import logging
+    import math
+
+    from dualstage_ros.liveview import LogRateLimit
+
+    now = [0.0]
+    lim = LogRateLimit(burst=3, interval_s=10.0, clock=lambda: now[0])
+
+    def rec(name: str, msg: str = "bad request") -> logging.LogRecord:
+        return logging.LogRecord(name, logging.ERROR, __file__, 1, msg, (), None)
+
+    passed = [lim.filter(rec("foxglove.ws")) for _ in range(1000)]
+    assert sum(passed) == 3 and passed[:3] == [True] * 3  # the first burst, then nothing
+    assert lim.filter(rec("other"))  # per logger: another logger has its own budget
+    assert lim.dropped == 997
+    now[0] = 10.0  # the next window: lets through again, saying how many were dropped
+    r = rec("foxglove.ws", "bad request %s")
+    r.args = ("x",)
+    assert lim.filter(r)
+    assert r.getMessage() == "bad request x (997 similar messages suppressed)"
+    with pytest.raises(ConfigurationError, match="burst"):
+        LogRateLimit(burst=0)
+    with pytest.raises(ConfigurationError, match="interval_s"):
+        LogRateLimit(interval_s=math.inf)

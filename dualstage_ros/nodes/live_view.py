@@ -23,6 +23,7 @@ result returned: on refusal the value stays and the reason is sent to the client
 from __future__ import annotations
 
 import contextlib
+import logging
 import os
 import queue
 import threading
@@ -184,6 +185,20 @@ class _Listener:
         return self.view.set_parameters(parameters)
 
 
+
+def _bound_sdk_log() -> None:
+    """The SDK logs through Python ``logging`` (one line per malformed client request at some
+    levels): a handler with :class:`liveview.LogRateLimit` (10 lines per logger per minute, then
+    a count) bounds what a flooding client can write to the log."""
+    root = logging.getLogger()
+    if not root.handlers:
+        handler = logging.StreamHandler()
+        handler.setFormatter(logging.Formatter("[%(levelname)s] [%(name)s]: %(message)s"))
+        root.addHandler(handler)
+    for handler in root.handlers:
+        if not any(isinstance(f, liveview.LogRateLimit) for f in handler.filters):
+            handler.addFilter(liveview.LogRateLimit())
+
 class LiveView(Node):
     """Foxglove WebSocket server of the loop (see module doc)."""
 
@@ -202,6 +217,7 @@ class LiveView(Node):
         self._counter = SampleCounter(round(1e9 / float(v["control_rate_hz"])))
         self._ctx = foxglove.Context()
         self._listener = _Listener(self)
+        _bound_sdk_log()
         foxglove.set_log_level(str(v["sdk_log_level"]).upper())  # before the server starts
         try:
             self.server = foxglove.start_server(
