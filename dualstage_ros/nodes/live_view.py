@@ -185,7 +185,6 @@ class _Listener:
         return self.view.set_parameters(parameters)
 
 
-
 def _bound_sdk_log() -> None:
     """The SDK logs through Python ``logging`` (one line per malformed client request at some
     levels): a handler with :class:`liveview.LogRateLimit` (10 lines per logger per minute, then
@@ -198,6 +197,7 @@ def _bound_sdk_log() -> None:
     for handler in root.handlers:
         if not any(isinstance(f, liveview.LogRateLimit) for f in handler.filters):
             handler.addFilter(liveview.LogRateLimit())
+
 
 class LiveView(Node):
     """Foxglove WebSocket server of the loop (see module doc)."""
