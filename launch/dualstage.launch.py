@@ -74,7 +74,12 @@ def generate_launch_description() -> LaunchDescription:
     separate = PythonExpression([q, layout, q, " == 'separate'"])
     composed = PythonExpression([q, layout, q, " != 'separate'"])
     traj_apart = PythonExpression([q, layout, q, " != 'all'"])
-    sim = {"use_sim_time": ParameterValue(use_sim_time, value_type=bool)}
+    # with the recorder, every node waits for its readers before its first message (as
+    # ``dualstage run`` does), so the bag holds the run from its first sample in either mode
+    sim = {
+        "use_sim_time": ParameterValue(use_sim_time, value_type=bool),
+        "wait_for_recorder": ParameterValue(LaunchConfiguration("record"), value_type=bool),
+    }
     traj_params = {
         "mode": mode,
         "start_when_subscribed": ParameterValue(
