@@ -146,3 +146,34 @@ def test_late_answer_applies_the_previous_commands_next_pair(
         assert all(abs(b[0]) < abs(a[0]) for a, b in itertools.pairwise(braking)), braking
     finally:
         node.destroy_node()
+
+
+def test_a_tick_far_past_the_horizon_brakes_after_watchdog_periods(
+    ctx: object, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A stall of 20 periods (the stage process descheduled): the horizon's pairs, the last pair
+    for watchdog_periods (3) more periods, then the stage's own quick stop (braking against the
+    motion the pairs gave, the fine stage at neutral) - never the last pair for all 20."""
+    node, fake, writes = _stage(ctx, monkeypatch)
+    try:
+        node._on_tick()
+        s0 = node._pub_stamp
+        plan = [0.5, 0.0, 0.5, 0.0, 0.5, 0.0]  # H = 3: periods 0, 1, 2 planned
+        node._on_command(_command(plan, s0))
+        writes.clear()
+        fake.advance(20 * PERIOD_NS)
+        node._on_tick()
+        assert len(writes) == 20
+        wd = node.cfg.safety.watchdog_periods
+        assert writes[: 3 + wd] == [(0.5, 0.0)] * (3 + wd)  # planned, then held wd periods
+        braking = writes[3 + wd :]
+        assert all(u1 < 0.0 and u2 == 0.0 for u1, u2 in braking), braking
+        assert node.overruns == 19
+        assert node.estop.active is False  # an outage, not a latched trip: commands take over
+        node._on_command(_command([0.1, 0.0], node._pub_stamp))
+        writes.clear()
+        fake.advance(PERIOD_NS)
+        node._on_tick()
+        assert writes == [(0.1, 0.0)]
+    finally:
+        node.destroy_node()
