@@ -52,7 +52,11 @@ def _start_loop(
     )
     sup.start(
         "trajectory_generator",
-        node_argv("trajectory_generator", *traj_params, RT, rate=RATE, workdir=work),
+        # arming off: these checks are about the stop and the restart, not about the loop's
+        # timing (a machine with a poor timing floor may take long to give 200 clean periods)
+        node_argv(
+            "trajectory_generator", "arm_periods:=0", *traj_params, RT, rate=RATE, workdir=work
+        ),
     )
     sup.start(
         "stage_simulator", node_argv("stage_simulator", *stage_params, RT, rate=RATE, workdir=work)
@@ -109,19 +113,23 @@ def test_controller_sigkill_safe_stop_and_bumpless_restart(
         sup,
         work,
         ("perturbation.enabled:=false", "watchdog_periods:=3"),
-        # a slow move (reference derated to 10 % of the input: ~0.3 s) so that the kill, which the
-        # probe triggers from what it sees, lands mid-move even when the probe lags
-        ("targets_m:=[0.0]", "outage_periods:=10", "alpha:=0.1"),
+        # a slow move (reference derated to 2 % of the input: ~0.6 s) so that the kill, which the
+        # probe triggers from what it sees (5 % of the move, ~0.1 s in), lands mid-move even when
+        # the probe lags by 0.5 s (seen at alpha 0.1, 0.3 s: on a machine whose vCPUs stall)
+        ("targets_m:=[0.0]", "outage_periods:=10", "alpha:=0.02"),
     )
     from std_msgs.msg import Float64
 
     goal = probe.publisher(Float64, "goal")
     probe.spin_until(lambda: len(probe.states) > 50, 60.0, "the running loop")
     probe.spin_until(lambda: goal.get_subscription_count() >= 1, 10.0, "goal subscriber")  # type: ignore[attr-defined]
+    # the probe must see the controller's commands before the kill (discovery between the
+    # probe and the controller can take longer than the loop's own)
+    probe.spin_until(lambda: len(probe.commands) > 10, 30.0, "the controller's commands")
     _send_goal(probe, goal, TARGET)
-    # mid-move: kill the controller once the end point has covered a tenth of the move
+    # mid-move: kill the controller once the end point has covered a twentieth of the move
     probe.spin_until(
-        lambda: bool(probe.states) and _end(probe.states[-1]) > TARGET / 10, 60.0, "the move"
+        lambda: bool(probe.states) and _end(probe.states[-1]) > TARGET / 20, 60.0, "the move"
     )
     sup.check()
     os.kill(sup["pcsmc_controller"].pid, signal.SIGKILL)
@@ -181,6 +189,8 @@ def test_controller_sigkill_safe_stop_and_bumpless_restart(
     probe.spin_until(
         lambda: any(d != (0.0, 0.0) for d, _s, _t in probe.commands[n_cmd:]), 60.0, "restart"
     )
+    # its controller_state too (each writer of a new participant is discovered on its own)
+    probe.spin_until(lambda: len(probe.internals) > n_int + 3, 30.0, "the new controller_state")
     end = time.monotonic() + 15.0  # the re-planned move from where the stage coasted
     while abs(_end(probe.states[-1]) - TARGET) > 2e-5 and time.monotonic() < end:
         probe.spin_for(0.1)
@@ -206,7 +216,10 @@ def test_controller_sigkill_safe_stop_and_bumpless_restart(
         probe.spin_until(lambda n=node: bool(probe.diagnostics.get(n)), 3.0, f"{node} diagnostics")
     for child in ("stage_simulator", "trajectory_generator", "pcsmc_controller", "bag_recorder"):
         assert sup[child].alive(), sup[child].log_tail()
-    # the recorder kept recording through the kill and the restart
+    # the recorder kept recording through the kill and the restart (the restarted controller
+    # is a new DDS participant: give the recorder's discovery of it the seconds it takes on a
+    # slow machine; the controller keeps publishing every period meanwhile)
+    probe.spin_for(3.0)
     assert sup.stop("bag_recorder") == 0, sup["bag_recorder"].log_tail()
     from dualstage_ros.bag import iter_messages
 
