@@ -16,8 +16,14 @@ import numpy as np
 import pytest
 
 from dualstage_ros.config import load_sim_config
-from dualstage_ros.core.errors import ConfigurationError
-from dualstage_ros.core.excitation import ExcitationConfig, StageExcitation, simulate_excitation
+from dualstage_ros.core.errors import ConfigurationError, InputError
+from dualstage_ros.core.excitation import (
+    ExcitationConfig,
+    LoopModel,
+    StageExcitation,
+    simulate_excitation,
+    simulate_excitation_record,
+)
 from dualstage_ros.core.identify import (
     DualStageFit,
     ExcitationError,
@@ -30,6 +36,7 @@ from dualstage_ros.core.metrics import compute_metrics
 from dualstage_ros.core.model import DualStageModel, StageModel
 from dualstage_ros.core.plant import EncoderConfig, PlantConfig
 from dualstage_ros.core.simulate import simulate
+from dualstage_ros.core.timing import reconstruct_applied
 from dualstage_ros.core.tune import _gains, spectral_radius, tune
 
 TRUE = DualStageModel(StageModel(3.0, 8.744), StageModel(2.0, 49.16))
@@ -50,7 +57,7 @@ def _windows(exc: ExcitationConfig) -> dict[str, tuple[float, float]]:
 
 
 def _identify(seed: int, delay: int = 0, max_delay: int = 0) -> DualStageFit:
-    exc = ExcitationConfig(seed=seed)
+    exc = ExcitationConfig(seed=seed, horizon_periods=1)
     run = simulate_excitation(PLANT, DualStageModel(), exc, RATE, delay_periods=delay)
     return identify_run(run, windows=_windows(exc), max_delay=max_delay)
 
@@ -91,11 +98,95 @@ def test_the_fine_pole_interval_says_it_is_not_pinned(fits: dict[int, DualStageF
 
 
 def test_measures_a_one_period_delay() -> None:
+    # from the commands alone (a bag without the applied input): the residual's minimum
     fit = _identify(4, delay=1, max_delay=2)
     assert fit.delay_periods == 1
     assert fit.delay_s == pytest.approx(1.0 / RATE)
     assert fit.residual_by_delay[1] < 0.5 * fit.residual_by_delay[0]
     assert abs(fit.coarse.b / TRUE.coarse.b - 1.0) < 0.05
+
+
+# a realtime loop (what `dualstage identify --run --mode realtime` meets): ~1 ms from a sample to
+# its command at 5 kHz, jitter, and late ticks that integrate several periods without a sample
+def _loop(seed: int) -> LoopModel:
+    return LoopModel(
+        latency_periods=5, jitter_periods=3, late_tick_probability=0.1, late_tick_periods=4,
+        seed=seed,
+    )  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def realtime() -> dict[int, tuple[object, object, DualStageFit]]:
+    out = {}
+    for seed in SEEDS[:2]:
+        exc = ExcitationConfig(seed=seed, horizon_periods=50)
+        run, applied, plans = simulate_excitation_record(
+            PLANT, DualStageModel(), exc, RATE, loop=_loop(seed)
+        )
+        fit = identify_run(run, windows=_windows(exc), applied=applied)
+        out[seed] = ((run, applied, plans), exc, fit)
+    return out
+
+
+def test_realtime_record_with_late_ticks_is_fitted_on_the_applied_input(
+    realtime: dict[int, tuple[object, object, DualStageFit]],
+) -> None:
+    for seed, (rec, exc, fit) in realtime.items():
+        run = rec[0]  # type: ignore[index]
+        assert isinstance(exc, ExcitationConfig)
+        periods = round(exc.duration_s * RATE) + 1
+        assert run.t.size < 0.8 * periods  # a quarter of the periods have no sample
+        for f, st in ((fit.coarse, TRUE.coarse), (fit.fine, TRUE.fine)):
+            assert abs(f.b / st.b - 1.0) < 0.05, (seed, f.stage, f.b)
+            truth = {"a": _a_eff(st), "b": st.b, "coulomb": FRICTION[f.stage]}
+            for name, value in truth.items():
+                lo, hi = getattr(f, f"{name}_ci95")
+                assert lo <= value <= hi, (seed, f.stage, name, lo, value, hi)
+        assert abs(fit.coarse.a / TRUE.coarse.a - 1.0) < 0.15
+        assert fit.coarse.b_rel_ci < 0.01 and fit.fine.b_rel_ci < 0.02
+        # the delay measured per period: 5 + 0..3 periods, + up to 3 inside a late tick
+        assert 5 <= fit.delay_periods <= 8
+        assert fit.delay_stats["max"] <= 5 + 3 + 3
+        assert fit.delay_stats["periods_known_fraction"] == 1.0
+
+
+def test_reconstructs_the_applied_input_of_every_period_from_the_record(
+    realtime: dict[int, tuple[object, object, DualStageFit]],
+) -> None:
+    # what the bag holds: each sample's reported input (of the period before it) and the
+    # commands; the horizon rule gives back every period's input, late ticks included
+    (run, applied, plans), _exc, _fit = realtime[SEEDS[0]]  # type: ignore[misc]
+    ks = np.rint(run.t * RATE).astype(np.int64)
+    reported = np.full((ks.size, 2), np.nan)
+    reported[1:] = applied.u[ks[1:] - 1]
+    got = reconstruct_applied(ks, reported, plans, 1.0 / RATE)
+    m0, m1 = int(ks[0]), int(ks[-1])
+    np.testing.assert_array_equal(got.u, applied.u[m0:m1])
+    # the delay too, but where several commands planned the same input (zero: before the
+    # first command and after the experiment) the newest is taken
+    live = np.any(applied.u[m0:m1] != 0.0, axis=1)
+    assert np.mean(live) > 0.99
+    np.testing.assert_array_equal(got.delay[live], applied.delay[m0:m1][live])
+    np.testing.assert_allclose(got.t, applied.t[m0:m1], atol=1e-12)
+    # a stage that applied something else (a safe stop) for a late tick: only the period it
+    # reports is known, the others of that tick are not
+    gaps = np.flatnonzero(np.diff(ks) > 1)
+    gap = int(gaps[gaps.size // 2]) + 1
+    bad = reported.copy()
+    bad[gap] = (0.0123, -0.0456)
+    got = reconstruct_applied(ks, bad, plans, 1.0 / RATE)
+    k_prev, k_cur = int(ks[gap - 1]), int(ks[gap])
+    assert np.all(np.isnan(got.u[k_prev - m0 : k_cur - 1 - m0]))
+    assert np.all(got.delay[k_prev - m0 : k_cur - m0] == -1)
+    np.testing.assert_array_equal(got.u[k_cur - 1 - m0], (0.0123, -0.0456))
+    assert np.sum(~got.known) == k_cur - 1 - k_prev
+
+
+def test_lost_samples_without_the_applied_input_are_refused() -> None:
+    exc = ExcitationConfig(seed=1, coarse_s=0.4, fine_s=0.2)
+    run = simulate_excitation(PLANT, DualStageModel(), exc, RATE, loop=_loop(1))
+    with pytest.raises(InputError, match="sampling gaps"):
+        identify_run(run, windows=_windows(exc))
 
 
 def test_ideal_plant_is_recovered_exactly() -> None:

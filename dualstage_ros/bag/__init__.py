@@ -37,6 +37,7 @@ __all__ = [
     "bag_files",
     "bag_info",
     "iter_messages",
+    "load_applied",
     "load_run",
     "qos_profile",
     "read_bag",
@@ -52,6 +53,13 @@ def load_run(path: Any) -> RunData:
     from .report import load_run as _load_run
 
     return _load_run(path)
+
+
+def load_applied(path: Any) -> Any:
+    """The input applied in every period of the bag at ``path`` (see :mod:`.report`)."""
+    from .report import load_applied as _load_applied
+
+    return _load_applied(path)
 
 
 def record(*args: Any, **kwargs: Any) -> Any:

@@ -43,6 +43,7 @@ from numpy.typing import NDArray
 
 from ..core.errors import InputError
 from ..core.metrics import RunData, loop_timing
+from ..core.timing import AppliedInputs, reconstruct_applied
 from .cdr import decode_float64_multi_array, decode_joint_state
 from .reader import BagMessage, read_bag
 
@@ -50,6 +51,7 @@ __all__ = [
     "CONTRACT_TOPICS",
     "RecordedTicks",
     "config_info",
+    "load_applied",
     "load_run",
     "load_ticks",
     "resolve_contract_topics",
@@ -171,6 +173,29 @@ def load_run(path: str | Path) -> RunData:
     )
 
 
+def load_applied(path: str | Path) -> AppliedInputs:
+    """The input applied in every period of the bag at ``path``, from the first sample at or
+    after the move start (the time axis of :func:`load_run`): each sample's
+    ``joint_states.effort`` (the input of the period before it) and the commands' horizons
+    (``core.timing.reconstruct_applied``: the periods of a late tick, the delay of each)."""
+    p = _parse(path)
+    stamps, origin, period = p.stamps, p.origin, p.period
+    keep = np.flatnonzero(stamps >= origin)
+    if keep.size < 2:
+        raise InputError(f"bag {str(path)!r}: fewer than 2 joint_states samples after the start")
+    kept = stamps[int(keep[0]) :]
+    rel = kept - origin
+    ks = np.rint(rel / period).astype(np.int64)
+    if np.any(np.diff(ks) <= 0):
+        raise InputError(
+            f"bag {str(path)!r}: the joint_states stamps are not on a {period} ns period grid"
+        )
+    rep = np.array([p.efforts.get(int(st), (np.nan, np.nan)) for st in kept], dtype=np.float64)
+    off = int(keep[0])
+    commands = {int(ks[i - off]): d for i, d in p.plans.items() if i >= off}
+    return reconstruct_applied(ks, rep, commands, period * 1e-9)
+
+
 @dataclass
 class _Parsed:
     stamps: NDArray[np.int64]
@@ -188,6 +213,8 @@ class _Parsed:
     origin: int
     period: int
     info: dict[str, float]
+    efforts: dict[int, tuple[float, float]]  # stamp -> joint_states.effort (input applied)
+    plans: dict[int, NDArray[np.float64]]  # sample index -> data of its first command
 
 
 def _parse(path: str | Path) -> _Parsed:
@@ -208,6 +235,7 @@ def _parse(path: str | Path) -> _Parsed:
     msgs: list[BagMessage] = contents.messages
     states: dict[int, tuple[float, float]] = {}  # stamp -> (y1, y2), first message wins
     velocities: dict[int, tuple[float, float]] = {}  # stamp -> (v1, v2) when measured
+    efforts: dict[int, tuple[float, float]] = {}  # stamp -> applied (u1, u2) when reported
     refs: dict[int, tuple[float, float, float]] = {}
     # (publish time, bag order, kind, data or state stamp, echoed stamp) of every
     # joint_states / command / controller_state message
@@ -227,6 +255,8 @@ def _parse(path: str | Path) -> _Parsed:
             states.setdefault(js.stamp_ns, (float(js.position[0]), float(js.position[1])))
             if js.velocity.shape[0] >= 2:
                 velocities.setdefault(js.stamp_ns, (float(js.velocity[0]), float(js.velocity[1])))
+            if js.effort.shape[0] >= 2:
+                efforts.setdefault(js.stamp_ns, (float(js.effort[0]), float(js.effort[1])))
             events.append((m.publish_time_ns, order, kind, js.stamp_ns, None))
         elif kind == "reference":
             rs = decode_joint_state(m.data)
@@ -261,6 +291,7 @@ def _parse(path: str | Path) -> _Parsed:
     # its controller published just before it (or its echoed stamp).
     u = np.zeros((n, 2))
     have_u = np.zeros(n, dtype=bool)
+    plans: dict[int, NDArray[np.float64]] = {}
     k_int = len(labels)
     internals = np.full((n, k_int), np.nan) if k_int else None
     have_i = np.zeros(n, dtype=bool)
@@ -284,6 +315,7 @@ def _parse(path: str | Path) -> _Parsed:
                 u[k] = data[:2]
                 have_u[k] = True
                 answer_sent[k] = pub
+                plans[k] = data
             last_cmd_k = k
         elif internals is not None and data.shape[0] == k_int:
             k_prev = last_cmd_k if has_commands else last_state_k
@@ -315,7 +347,7 @@ def _parse(path: str | Path) -> _Parsed:
         period = 1
     return _Parsed(
         stamps, states, velocities, yr, vr, ar, u, have_u, internals, labels, state_sent,
-        answer_sent, origin, period, info,
+        answer_sent, origin, period, info, efforts, plans,
     )  # fmt: skip
 
 

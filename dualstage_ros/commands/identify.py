@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -74,13 +75,14 @@ def excitation_config(cfg: Any, args: argparse.Namespace) -> Any:
     """The experiment of ``--run``: defaults, the stage's stroke, the options."""
     from ..core.excitation import ExcitationConfig
 
-    # loop bandwidths within the rate: w dt <= 0.08 rad/sample (400 rad/s at 5 kHz), which
-    # leaves room for a period or two of loop delay in realtime
+    # hold bandwidths within the rate: W dt <= 0.05 rad/sample (250 rad/s at 5 kHz); realtime:
+    # each command plans the next 10 ms (the stage plays them through late ticks)
     rate = float(cfg.control_rate_hz)
     changes: dict[str, Any] = {
         "fine_stroke_m": float(cfg.plant.fine_stroke_m),
-        "fine_bandwidth_rad_s": min(400.0, 0.08 * rate),
-        "coarse_bandwidth_rad_s": min(20.0, 0.08 * rate),
+        "fine_bandwidth_rad_s": min(250.0, 0.05 * rate),
+        "coarse_bandwidth_rad_s": min(20.0, 0.05 * rate),
+        "horizon_periods": min(500, max(5, round(0.01 * rate))) if args.mode == "realtime" else 1,
     }
     if args.coarse_amplitude is not None:
         changes["coarse_amplitude_m"] = float(args.coarse_amplitude)
@@ -102,13 +104,24 @@ def _windows(exc: Any, t0: float) -> dict[str, tuple[float, float]]:
 def fit_bag(
     bag: Path, max_delay: int, exc: Any | None = None
 ) -> tuple[Any, Any, dict[str, tuple[float, float]] | None]:
-    """Load ``bag`` and fit it; with the experiment ``exc``, each stage on its own phase."""
-    from ..bag import load_run
+    """Load ``bag`` and fit it; with the experiment ``exc``, each stage on its own phase.
+
+    The fit uses the input applied in each period (``joint_states.effort`` and the commands'
+    horizons: ``bag.load_applied``) when the stage reports it for most periods, else the
+    commands (with the delay search)."""
+    from ..bag import load_applied, load_run
     from ..core.identify import identify_run
 
     data = load_run(bag)
     windows = _windows(exc, float(data.t[0])) if exc is not None else None
-    return identify_run(data, max_delay=max_delay, windows=windows), data, windows
+    try:
+        applied = load_applied(bag)
+    except InputError:
+        applied = None
+    if applied is not None and float(applied.known.mean()) < 0.5:
+        applied = None
+    fit = identify_run(data, max_delay=max_delay, windows=windows, applied=applied)
+    return fit, data, windows
 
 
 def plot_fit(fit: Any, path: Path, title: str) -> Path:
@@ -152,9 +165,15 @@ def format_fit(fit: Any) -> str:
             f"{f.coulomb:9.3g} [{f.coulomb_ci95[0]:.3g}, {f.coulomb_ci95[1]:.3g}]"
             f"{f.residual_rms_m * 1e6:9.3g} um"
         )
+    st = fit.delay_stats
+    how = (
+        f"measured per period: median, p95 {st['p95']:.3g}, max {st['max']:.3g} periods"
+        if st
+        else "smallest residual of 0..N"
+    )
     lines.append(
         f"delay: {fit.delay_periods} period(s) = {fit.delay_s * 1e3:.3g} ms at "
-        f"{fit.control_rate_hz:.6g} Hz (state -> applied command; smallest residual of 0..N)"
+        f"{fit.control_rate_hz:.6g} Hz (state -> applied command; {how})"
     )
     lines.append("intervals: 95 %; a includes any viscous friction (indistinguishable from it)")
     return "\n".join(lines)
@@ -212,6 +231,7 @@ def _run_experiment(args: argparse.Namespace, out: Path) -> tuple[Path, Any, flo
 
 def run(args: argparse.Namespace) -> int:
     """Entry point of ``dualstage identify``."""
+    from ..core.metrics import LOOP_TIMING_KEYS
     from ..launcher import Terminated, handle_termination_signals
 
     if args.run == (args.bag is not None):
@@ -239,9 +259,13 @@ def run(args: argparse.Namespace) -> int:
         bag = Path(args.bag)
         if not bag.exists():
             raise InputError(f"bag {str(bag)!r}: no such file or directory")
-    fit, _data, windows = fit_bag(bag, args.max_delay, exc)
+    fit, data, windows = fit_bag(bag, args.max_delay, exc)
     result: dict[str, Any] = fit.to_dict()
     result["bag"] = str(bag)
+    result["fit_inputs"] = "applied" if fit.delay_stats else "commands"
+    result["loop"] = {
+        k: data.info[k] for k in LOOP_TIMING_KEYS if k in data.info and math.isfinite(data.info[k])
+    }
     if windows is not None:
         result["windows_s"] = {k: list(v) for k, v in windows.items()}
     if wall is not None:

@@ -56,6 +56,7 @@ from numpy.typing import NDArray
 
 from .errors import InputError
 from .model import DualStageModel, StageModel
+from .timing import AppliedInputs
 
 __all__ = [
     "DualStageFit",
@@ -136,6 +137,8 @@ class DualStageFit:
     delay_periods: int
     control_rate_hz: float
     residual_by_delay: dict[int, float] = field(default_factory=dict)
+    #: measured per-period delays (applied inputs): median, p95, max [periods]
+    delay_stats: dict[str, float] = field(default_factory=dict)
 
     @property
     def delay_s(self) -> float:
@@ -155,6 +158,7 @@ class DualStageFit:
             "delay_s": self.delay_s,
             "control_rate_hz": self.control_rate_hz,
             "residual_by_delay": {str(k): v for k, v in self.residual_by_delay.items()},
+            "delay_stats_periods": dict(self.delay_stats),
         }
 
 
@@ -208,12 +212,20 @@ class _Problem:
         coulomb: bool,
         freqs_hz: tuple[float, ...] = (),
         t0: float = 0.0,
+        obs: FloatArray | None = None,
+        seg_keep: NDArray[np.int64] | None = None,
     ) -> None:
-        s = y.shape[0] // seg_len
-        n = s * seg_len
+        s_all = y.shape[0] // seg_len
+        n = s_all * seg_len
+        keep = np.arange(s_all) if seg_keep is None else np.asarray(seg_keep, dtype=np.int64)
+        s = int(keep.size)
         self.dt = dt
-        self.y = y[:n].reshape(s, seg_len)
-        mov = sig[1, :n].reshape(s, seg_len)
+        self.seg_index = keep  # the record's segments in use
+        self.y = y[:n].reshape(s_all, seg_len)[keep]
+        ob = np.ones(n) if obs is None else np.asarray(obs[:n], dtype=np.float64)
+        self.obs = ob.reshape(s_all, seg_len)[keep]  # 1 = a sample, 0 = none (a late tick)
+        self.n_obs = int(np.sum(self.obs))
+        mov = sig[1, :n].reshape(s_all, seg_len)[keep]
         events = sig[2]
         sig = sig[0]
         self.mov = mov
@@ -225,15 +237,15 @@ class _Problem:
             cols_w.append(mov * (tl[None, :] / (seg_len * dt)) ** o)
             nuis += 1
         self.n_nuis = nuis + 1
-        cols_w.append(mov * u[:n].reshape(s, seg_len))
+        cols_w.append(mov * u[:n].reshape(s_all, seg_len)[keep])
         if disturbance_order < 0:
             cols_w.append(mov.copy())
-        tk = (t0 + np.arange(n) * dt).reshape(s, seg_len)
+        tk = (t0 + np.arange(n) * dt).reshape(s_all, seg_len)[keep]
         for f in freqs_hz:
             cols_w.append(mov * np.sin(2.0 * math.pi * f * tk))
             cols_w.append(mov * np.cos(2.0 * math.pi * f * tk))
         if coulomb:
-            cols_w.append(-sig[:n].reshape(s, seg_len))
+            cols_w.append(-sig[:n].reshape(s_all, seg_len)[keep])
         self.i_offset = 1 if disturbance_order < 0 else -1
         self.i_coulomb = len(cols_w) - nuis - 1
         # an unknown input impulse at every reversal / stop / start: where inside the interval
@@ -241,11 +253,20 @@ class _Problem:
         # as a velocity error to the segment's end
         ev = np.flatnonzero(events[:n])
         ev = ev[ev % seg_len != seg_len - 1]  # the last interval has no effect in its segment
+        new_of = np.full(s_all, -1, dtype=np.int64)
+        new_of[keep] = np.arange(s)
+        ev_seg = new_of[ev // seg_len]
+        ev, ev_seg = ev[ev_seg >= 0], ev_seg[ev_seg >= 0]
+        # and only where a sample after it sees it (a late tick may leave none)
+        cols = np.arange(seg_len)[None, :]
+        last_obs = np.max(np.where(self.obs > 0.0, cols, -1), axis=1)
+        seen = (ev % seg_len) < last_obs[ev_seg]
+        ev, ev_seg = ev[seen], ev_seg[seen]
         self.n_events = int(ev.size)
         w = np.stack(cols_w, axis=2)  # (S, L, m0)
         if ev.size:
             imp = np.zeros((s, seg_len, ev.size))
-            imp[ev // seg_len, ev % seg_len, np.arange(ev.size)] = 1.0
+            imp[ev_seg, ev % seg_len, np.arange(ev.size)] = 1.0
             w = np.concatenate([w, imp], axis=2)
         self.w = w  # (S, L, m)
         # R(n): the sample after the last reset (m_k = 0, k + 1 <= n), 0 if none
@@ -285,12 +306,12 @@ class _Problem:
 
     def design(self, a: float) -> tuple[FloatArray, FloatArray]:
         """Projected global regressors (S, L, p) and projected positions (S, L)."""
-        x = self.responses(a)
+        x = self.responses(a) * self.obs[:, :, None]  # no row where there is no sample
         kz = self.n_nuis
         q, _ = np.linalg.qr(x[:, :, :kz])  # (S, L, kz), batched
         xg = x[:, :, kz:]
         xp = xg - q @ (np.swapaxes(q, 1, 2) @ xg)
-        yv = self.y[:, :, None]
+        yv = (self.y * self.obs)[:, :, None]
         yp = (yv - q @ (np.swapaxes(q, 1, 2) @ yv))[:, :, 0]
         return xp, yp
 
@@ -348,6 +369,19 @@ def _peak_frequency(r: FloatArray, dt: float) -> float | None:
     return float(freqs[k])
 
 
+def _fill_rows(r: FloatArray, obs: FloatArray) -> FloatArray:
+    """``r`` (S, L) with the entries where ``obs`` is 0 interpolated along each row."""
+    if bool(np.all(obs > 0.0)):
+        return r
+    out = r.copy()
+    cols = np.arange(r.shape[1])
+    for i in range(r.shape[0]):
+        ok = obs[i] > 0.0
+        if np.any(ok) and not np.all(ok):
+            out[i, ~ok] = np.interp(cols[~ok], cols[ok], r[i, ok])
+    return out
+
+
 def _a_grid(dt: float, seg_s: float) -> FloatArray:
     a_max = min(2000.0, 50.0 / seg_s, 0.5 / dt)
     pos = np.geomspace(0.05, a_max, 18)
@@ -355,7 +389,9 @@ def _a_grid(dt: float, seg_s: float) -> FloatArray:
     return np.concatenate([neg, [0.0], pos])
 
 
-def _motion_signs(y: FloatArray, v: FloatArray | None, dt: float) -> FloatArray:
+def _motion_signs(
+    y: FloatArray, v: FloatArray | None, dt: float, quantum: float | None = None
+) -> FloatArray:
     """Friction sign per interval ``[t_k, t_k+1)``: (3, N) array of ``sigma_k`` (mean
     ``sgn(y')`` over the interval: fractional at a reversal), ``moving_k`` (0 = at rest) and
     ``event_k`` (1 = the motion reverses, stops or starts inside the interval).
@@ -370,10 +406,11 @@ def _motion_signs(y: FloatArray, v: FloatArray | None, dt: float) -> FloatArray:
         vs[1:-1] = (y[2:] - y[:-2]) / (2.0 * dt)
         vs[0] = (y[1] - y[0]) / dt
         vs[-1] = (y[-1] - y[-2]) / dt
-        d = np.diff(y)
-        nz = np.abs(d[d != 0.0])
-        q = float(np.min(nz)) if nz.size else 0.0
-        thr = 0.75 * q / dt
+        if quantum is None:
+            d = np.diff(y)
+            nz = np.abs(d[d != 0.0])
+            quantum = float(np.min(nz)) if nz.size else 0.0
+        thr = 0.75 * quantum / dt
     else:
         vs = np.asarray(v, dtype=np.float64)
         thr = 1e-9 * max(float(np.max(np.abs(vs))), 1e-300)
@@ -436,6 +473,11 @@ def fit_stage(
     disturbance polynomial of that order in each segment (for a stage whose excitation is
     small against its disturbances, e.g. the fine stage; the offset reported is then the mean
     of the segments' disturbance at their midpoints).
+
+    On the period grid of a realtime record: ``y[k]`` NaN where period ``k`` has no sample (a
+    late tick integrated it), ``u[k]`` NaN where its input is unknown. The recursion runs over
+    every period, the residual only where there are samples; a segment with an unknown input
+    or with samples at fewer than a quarter of its periods is left out.
     """
     ya = np.asarray(y, dtype=np.float64)
     ua = np.asarray(u, dtype=np.float64)
@@ -446,18 +488,46 @@ def fit_stage(
     if disturbance_order not in (-1, 0, 1, 2):
         raise InputError(f"disturbance_order = {disturbance_order!r}: expected -1, 0, 1 or 2")
     va = None if v is None else np.asarray(v, dtype=np.float64)
+    obs_b = np.isfinite(ya)
+    gaps = not bool(np.all(obs_b))
+    if not np.any(obs_b):
+        raise InputError(f"{name} stage: no sample")
+    if gaps:  # positions between samples (for the friction signs and the checks only)
+        idx = np.flatnonzero(obs_b)
+        ya = np.interp(np.arange(ya.shape[0]), idx, ya[idx])
+        if va is not None:
+            va = np.interp(np.arange(va.shape[0]), idx, va[idx])
+    u_known = np.isfinite(ua)
+    ua = np.where(u_known, ua, 0.0)
     d = int(delay_periods)
     if d < 0 or d >= ya.shape[0] // 2:
         raise InputError(f"delay_periods = {delay_periods!r}: expected an integer >= 0, small")
+    if d and gaps:
+        raise InputError(f"{name} stage: a delay with gaps: give the applied inputs instead")
     if d:  # w_k = u_{k-d}: drop the first d samples
         ya, ua = ya[d:], ua[:-d]
         va = None if va is None else va[d:]
+        u_known, obs_b = u_known[:-d], obs_b[d:]
     # segments of segment_s, shorter for a short record (down to 20 ms) so that it has
     # min_segments of them
     seg_s = max(min(segment_s, ya.shape[0] * dt / min_segments), min(segment_s, 0.02))
     seg_len = max(8, int(seg_s / dt))
-    _stage_checks(name, ya, ua, seg_len, min_segments)
-    sig = _motion_signs(ya, va, dt)
+    _stage_checks(name, ya, ua[u_known], seg_len, min_segments)
+    obs = obs_b.astype(np.float64)
+    s_all = ya.shape[0] // seg_len
+    n_all = s_all * seg_len
+    seg_ok = np.all(u_known[:n_all].reshape(s_all, seg_len), axis=1) & (
+        np.mean(obs[:n_all].reshape(s_all, seg_len), axis=1) >= 0.25
+    )
+    keep = np.flatnonzero(seg_ok)
+    if keep.size < 3:
+        raise ExcitationError(
+            f"{name} stage: {keep.size} of {s_all} segments have known inputs and samples at a "
+            "quarter of their periods or more (expected at least 3): the loop lost too many samples"
+        )
+    qd = np.diff(ya[obs_b]) if gaps else np.diff(ya)
+    qnz = np.abs(qd[qd != 0.0])
+    sig = _motion_signs(ya, va, dt, float(np.min(qnz)) if qnz.size else 0.0)
     if float(np.mean(sig[2])) > 0.1:
         raise ExcitationError(
             f"{name} stage: the direction of motion changes in {100 * float(np.mean(sig[2])):.0f}"
@@ -482,7 +552,7 @@ def fit_stage(
 
     def problem(freqs: tuple[float, ...], events: bool = True) -> _Problem:
         mot = sig if events else np.stack([sig[0], sig[1], np.zeros_like(sig[2])])
-        return _Problem(ya, ua, mot, dt, seg_len, disturbance_order, True, freqs, t0)
+        return _Problem(ya, ua, mot, dt, seg_len, disturbance_order, True, freqs, t0, obs, keep)
 
     # periodic disturbances: found on the model without friction-event impulses (these would
     # absorb part of the line), the strongest first, kept if it halves the residual
@@ -491,12 +561,12 @@ def fit_stage(
     freqs: tuple[float, ...] = ()
     for _ in range(harmonics):
         rss0, _theta0, r0 = prob.solve(a_hat)
-        f0 = _peak_frequency(r0, dt)
+        f0 = _peak_frequency(_fill_rows(r0, prob.obs), dt)
         if f0 is None:
             break
         df = 1.0 / (seg_len * dt)
         # the RSS lobe of a line is ~1 / record wide: a grid 2x finer, over +-df / 2
-        step = 0.5 / (ya.shape[0] * dt)
+        step = 0.5 / (keep.size * seg_len * dt)
         n_f = int(min(81, max(9, df / step)))
         f_grid = np.linspace(max(0.5 * df, f0 - 0.5 * df), f0 + 0.5 * df, n_f)
         rss_f = [problem((*freqs, float(f)), False).solve(a_hat)[0] for f in f_grid]
@@ -539,7 +609,7 @@ def fit_stage(
         inv = np.linalg.inv(jtj)
     except np.linalg.LinAlgError as exc:
         raise ExcitationError(f"{name} stage: the parameters are not identifiable ({exc})") from exc
-    dof = s_cnt * (l_len - prob.n_nuis) - p
+    dof = prob.n_obs - s_cnt * prob.n_nuis - p
     cov_cl = rss_hat / max(dof, 1) * inv
     g_s = np.einsum("slp,sl->sp", jac, r)  # per-segment score
     cov_rob = inv @ (g_s.T @ g_s) @ inv * (s_cnt / (s_cnt - 1.0))
@@ -565,7 +635,13 @@ def fit_stage(
     kz = prob.n_nuis
     z = x[:, :, :kz]
     rest = prob.y - x[:, :, kz:] @ theta
-    gam = np.stack([np.linalg.lstsq(z[i], rest[i], rcond=None)[0] for i in range(s_cnt)])
+    ob = prob.obs
+    gam = np.stack(
+        [
+            np.linalg.lstsq(z[i] * ob[i, :, None], rest[i] * ob[i], rcond=None)[0]
+            for i in range(s_cnt)
+        ]
+    )
     y_model = (x[:, :, kz:] @ theta + np.einsum("slk,sk->sl", z, gam)).reshape(-1)
     ic, io = prob.i_coulomb, prob.i_offset
     est = [a_hat, b, float(theta[ic]) / b]
@@ -585,17 +661,8 @@ def fit_stage(
     blocks = []
     for kb in range(n_blocks):
         i0, i1 = kb * s_cnt // n_blocks, (kb + 1) * s_cnt // n_blocks
-        lo_s, hi_s = i0 * seg_len, i1 * seg_len
         pb = _Problem(
-            ya[lo_s:hi_s],
-            ua[lo_s:hi_s],
-            sig[:, lo_s:hi_s],
-            dt,
-            seg_len,
-            disturbance_order,
-            True,
-            freqs,
-            t0 + lo_s * dt,
+            ya, ua, sig, dt, seg_len, disturbance_order, True, freqs, t0, obs, keep[i0:i1]
         )
         ab = fit_a(pb, near_a)
         _r, th, _res = pb.solve(ab)
@@ -611,8 +678,10 @@ def fit_stage(
             hw = max(hw, t_quantile_975(n_blocks - 1) * math.sqrt(v_b))
         cis.append((val - hw, val + hw))
     coulomb, offset = est[2], est[3]
-    n_fit = s_cnt * l_len
-    t = t0 + (d + np.arange(n_fit)) * dt
+    n_fit = prob.n_obs
+    sel = prob.obs.reshape(-1) > 0.0
+    k_fit = (prob.seg_index[:, None] * l_len + np.arange(l_len)[None, :]).reshape(-1)
+    t = t0 + (d + k_fit[sel]) * dt
     return StageFit(
         stage=name,
         a=a_hat,
@@ -624,14 +693,14 @@ def fit_stage(
         offset=offset,
         offset_ci95=cis[3],
         residual_rms_m=float(math.sqrt(rss_hat / n_fit)),
-        motion_rms_m=float(np.sqrt(np.mean(yp * yp))),
+        motion_rms_m=float(np.sqrt(np.sum(yp * yp) / n_fit)),
         samples=n_fit,
         segments=s_cnt,
         disturbance_hz=freqs,
         segment_s=seg_len * dt,
         t=t,
-        y=prob.y.reshape(-1).copy(),
-        y_model=y_model,
+        y=prob.y.reshape(-1)[sel].copy(),
+        y_model=y_model[sel],
     )
 
 
@@ -702,6 +771,7 @@ def identify(
     fine_disturbance_order: int = 2,
     max_b_rel_ci: float = 0.1,
     windows: dict[str, tuple[float, float]] | None = None,
+    applied: AppliedInputs | None = None,
 ) -> DualStageFit:
     """Identify both stages and the delay from a record (``u`` of shape (N, 2), ``u[k]`` the
     command computed from the sample at ``t[k]``).
@@ -711,6 +781,12 @@ def identify(
     (:func:`excited_window`). Refuses with :class:`ExcitationError` a record that does not excite a
     stage, including one that pins its ``b`` only to worse than ``max_b_rel_ci`` (relative
     half-width of the 95 % interval).
+
+    ``applied`` (:class:`~.timing.AppliedInputs`: the input each period actually got, as the
+    stage reports it) replaces the commands: each stage is fitted on the period grid with the
+    applied input (no delay search: the delay is in it), samples missing where a late tick
+    integrated several periods; the delay reported is the median of the measured per-period
+    delays over the windows (``delay_stats``: median, 95th percentile and largest).
     """
     ta = np.asarray(t, dtype=np.float64)
     ua = np.asarray(u, dtype=np.float64)
@@ -720,6 +796,11 @@ def identify(
     dts = np.diff(ta)
     if not np.all(dts > 0.0):
         raise InputError("t: sample times must be strictly increasing")
+    if applied is not None:
+        return _identify_applied(
+            ta, y1, y2, applied, v1, v2, coarse_segment_s, fine_segment_s,
+            coarse_disturbance_order, fine_disturbance_order, max_b_rel_ci, windows,
+        )  # fmt: skip
     dt = float(np.median(dts))
     if float(np.max(np.abs(dts - dt))) > 0.5 * dt:
         gaps = int(np.sum(np.abs(dts - dt) > 0.5 * dt))
@@ -773,6 +854,17 @@ def identify(
     if best != 0:
         results[best] = (full("coarse", best), full("fine", best))
     coarse, fine = results[best]
+    _check_b(coarse, fine, max_b_rel_ci)
+    return DualStageFit(
+        coarse=coarse,
+        fine=fine,
+        delay_periods=best,
+        control_rate_hz=1.0 / dt,
+        residual_by_delay=rms,
+    )
+
+
+def _check_b(coarse: StageFit, fine: StageFit, max_b_rel_ci: float) -> None:
     for f in (coarse, fine):
         if f.b_rel_ci > max_b_rel_ci:
             raise ExcitationError(
@@ -781,12 +873,89 @@ def identify(
                 f"expected +-{100 * max_b_rel_ci:.0f} % or better: excite the stage longer or "
                 "with larger moves (`dualstage identify --run`)"
             )
+
+
+def _identify_applied(
+    ta: FloatArray,
+    y1: ArrayLikeF,
+    y2: ArrayLikeF,
+    applied: AppliedInputs,
+    v1: ArrayLikeF | None,
+    v2: ArrayLikeF | None,
+    coarse_segment_s: float,
+    fine_segment_s: float,
+    coarse_order: int,
+    fine_order: int,
+    max_b_rel_ci: float,
+    windows: dict[str, tuple[float, float]] | None,
+) -> DualStageFit:
+    """:func:`identify` on the period grid of ``applied`` (see there)."""
+    tp = applied.t
+    m = tp.shape[0]
+    if m < 3:
+        raise InputError(f"applied inputs: {m} periods, expected at least 3")
+    dt = float(np.median(np.diff(tp)))
+    if float(np.max(np.abs(np.diff(tp) - dt))) > 1e-6 * dt:
+        raise InputError("applied inputs: the periods must be consecutive (a uniform grid)")
+    kf = (ta - tp[0]) / dt
+    ks = np.rint(kf).astype(np.int64)
+    if float(np.max(np.abs(kf - ks))) > 0.05:
+        raise InputError(
+            f"t: the samples are not on the period grid of the applied inputs (dt = {dt:.3g} s)"
+        )
+    inside = (ks >= 0) & (ks < m)
+    delays = applied.delay
+    d_used: list[NDArray[np.int64]] = []
+    fits: dict[str, StageFit] = {}
+    specs = (
+        ("coarse", y1, v1, 0, coarse_segment_s, coarse_order),
+        ("fine", y2, v2, 1, fine_segment_s, fine_order),
+    )
+    for name, y, v, col, seg_s, order in specs:
+        yg = np.full(m, np.nan)
+        yg[ks[inside]] = np.asarray(y, dtype=np.float64)[inside]
+        vg = None
+        if v is not None:
+            vg = np.full(m, np.nan)
+            vg[ks[inside]] = np.asarray(v, dtype=np.float64)[inside]
+        ug = applied.u[:, col]
+        if windows and name in windows:
+            lo, hi = windows[name]
+        else:
+            ok = np.isfinite(ug)
+            lo, hi = excited_window(tp[ok], ug[ok])
+        sel = np.flatnonzero((tp >= lo - 1e-9 * dt) & (tp < hi - 1e-9 * dt))
+        if sel.size == 0:
+            raise ExcitationError(f"{name} stage: no period in its window [{lo:.4g}, {hi:.4g}) s")
+        # from the first period with a sample
+        first = sel[np.flatnonzero(np.isfinite(yg[sel]))]
+        if first.size == 0:
+            raise ExcitationError(f"{name} stage: no sample in its window")
+        sel = sel[sel >= first[0]]
+        fits[name] = fit_stage(
+            name, yg[sel], ug[sel], dt, v=None if vg is None else vg[sel],
+            segment_s=seg_s, disturbance_order=order, t0=float(tp[sel[0]]),
+        )  # fmt: skip
+        d_used.append(delays[sel])
+    _check_b(fits["coarse"], fits["fine"], max_b_rel_ci)
+    dd = np.concatenate(d_used)
+    dd = dd[dd >= 0]
+    stats: dict[str, float] = {}
+    d_med = 0
+    if dd.size:
+        d_med = int(np.rint(np.median(dd)))
+        stats = {
+            "median": float(np.median(dd)),
+            "p95": float(np.percentile(dd, 95)),
+            "max": float(np.max(dd)),
+            "periods_known_fraction": float(dd.size) / float(sum(x.size for x in d_used)),
+        }
     return DualStageFit(
-        coarse=coarse,
-        fine=fine,
-        delay_periods=best,
+        coarse=fits["coarse"],
+        fine=fits["fine"],
+        delay_periods=d_med,
         control_rate_hz=1.0 / dt,
-        residual_by_delay=rms,
+        delay_stats=stats,
     )
 
 

@@ -4,8 +4,11 @@ Takes the place of the trajectory generator and the controller: subscribes ``joi
 (and ``/clock``, so the lockstep stage sees its clock reader), answers every state with a
 ``command`` (echoing the state stamp, as the controller does) computed by
 :class:`~dualstage_ros.core.excitation.StageExcitation` -- a bounded closed-loop staircase of
-one stage while the other is held, coarse then fine -- and publishes the end-point target on
-``reference`` (so the bag reads as any run's: ``bag.load_run``).
+the coarse stage, then feedforward doublets of the fine stage about a weak hold, the other stage
+held -- and publishes the end-point target on ``reference`` (so the bag reads as any run's:
+``bag.load_run``). Each command carries ``excitation.horizon_periods`` pairs (the inputs planned
+for the next periods, ``core.timing``): a late answer or a late tick of a realtime stage applies
+the planned excitation.
 
 Safety: the excitation is bounded (staircase amplitude, ``excitation.u_max``); a stage that
 leaves its window aborts the experiment: the node publishes zero, logs the reason and exits
@@ -30,6 +33,7 @@ from std_msgs.msg import Float64MultiArray
 from .. import qos
 from ..conversions import (
     fill_command,
+    fill_command_plan,
     fill_reference,
     joint_states_to_sample,
     make_command,
@@ -94,7 +98,8 @@ class ExcitationNode(Node):
         self.cfg = cfg
         set_rt_priority(self, cfg.rt_priority)
         self.exc = StageExcitation(cfg.nominal, cfg.excitation, cfg.period_ns * 1e-9)
-        self._cmd = make_command()
+        self._horizon = cfg.excitation.horizon_periods
+        self._cmd = make_command(self._horizon)
         self._ref = make_reference()
         self._answered = -1
         self._readers_ok = False
@@ -112,8 +117,10 @@ class ExcitationNode(Node):
             self.create_subscription(JointState, "joint_states", _ignore, qos.JOINT_STATES)
         self.get_logger().info(
             f"excitation: coarse +-{cfg.excitation.coarse_amplitude_m:g} m for "
-            f"{cfg.excitation.coarse_s:g} s, fine +-{cfg.excitation.fine_amplitude_m:g} m for "
-            f"{cfg.excitation.fine_s:g} s, |u| <= {cfg.excitation.u_max:g}"
+            f"{cfg.excitation.coarse_s:g} s, fine doublets to +-{cfg.excitation.fine_amplitude_m:g}"
+            " m for "
+            f"{cfg.excitation.fine_s:g} s, |u| <= {cfg.excitation.u_max:g}, horizon "
+            f"{self._horizon} periods"
         )
 
     def _gate_readers(self) -> None:
@@ -134,23 +141,29 @@ class ExcitationNode(Node):
             return
         if not self._readers_ok:
             self._gate_readers()
+        u1: float | None = None
+        u2 = 0.0
+        plan: list[float] = []
         try:
             sample = joint_states_to_sample(msg)
         except DualStageError as exc:
             self.get_logger().warning(f"joint_states refused ({exc}): zero command")
-            u1 = u2 = 0.0
+            u1, u2 = 0.0, 0.0
         else:
             y1, y2 = sample.positions
             vel = sample.velocities
             t = stamp * 1e-9
             if vel is None:
-                u1, u2 = self.exc.step(t, y1, y2)
+                plan = self.exc.plan(t, y1, y2, None, None, self._horizon)
             else:
-                u1, u2 = self.exc.step(t, y1, y2, vel[0], vel[1])
+                plan = self.exc.plan(t, y1, y2, vel[0], vel[1], self._horizon)
             r1, r2 = self.exc.targets(self.exc.elapsed(t))
             fill_reference(self._ref, stamp, RefSample(r1 + r2, 0.0, 0.0))
             self._pub_ref.publish(self._ref)
-        fill_command(self._cmd, u1, u2, stamp)
+        if u1 is None:
+            fill_command_plan(self._cmd, plan, stamp)
+        else:
+            fill_command(self._cmd, u1, u2, stamp)
         self._pub_cmd.publish(self._cmd)
         self._answered = stamp
         self.steps += 1

@@ -1,0 +1,77 @@
+"""``dualstage identify --run --mode realtime`` over real DDS: the stage node on its wall-clock
+timer (as a hardware driver runs), the excitation node and the recorder in their own processes.
+
+The loop has a state -> command round trip of several periods and late ticks (a tick that
+integrates several periods publishes one sample); the excitation plans each command's next
+periods (the fine doublets exactly) and the fit uses the input the stage reports it applied in
+each period (``joint_states.effort`` and the commands' horizons), on the period grid with the
+missing samples left out. True plant as in test_dds_identify.py (issue 11): coarse a = 3.0 1/s,
+b = 8.744 m/s^2, fine a = 2.0 1/s, b = 49.16 m/s^2, perturbation set on, 10 nm encoder; the
+identifiable pole is a + b k_v (k_v = 0.05 s/m viscous friction).
+Own ROS domain 94, localhost-only discovery (the launcher sets it up).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+DUALSTAGE = Path(sys.executable).parent / "dualstage"
+DOMAIN = 94
+TRUE = {"coarse": (3.0, 8.744), "fine": (2.0, 49.16)}
+KV = 0.05
+
+pytestmark = pytest.mark.timeout(150)
+
+
+def _env() -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("ROS_", "AMENT_", "RMW_"))}
+    env.pop("PYTHONPATH", None)
+    return env
+
+
+def test_identify_run_realtime_recovers_the_plant(tmp_path: Path) -> None:
+    from dualstage_ros.config import dump_yaml, load_sim_config
+    from dualstage_ros.core.model import StageModel
+    from dualstage_ros.core.plant import EncoderConfig
+
+    cfg = load_sim_config()
+    plant = dataclasses.replace(
+        cfg.plant,
+        coarse=StageModel(*TRUE["coarse"]),
+        fine=StageModel(*TRUE["fine"]),
+        encoder=EncoderConfig(resolution_m=1e-8),
+    )
+    config = tmp_path / "true_plant.yaml"
+    config.write_text(dump_yaml(dataclasses.replace(cfg, plant=plant)))
+    out = tmp_path / "id"
+    proc = subprocess.run(
+        [str(DUALSTAGE), "identify", "--run", "--mode", "realtime", "--config", str(config),
+         "--out", str(out), "--json", "--domain-id", str(DOMAIN), "--timeout", "90"],
+        capture_output=True, text=True, timeout=140, env=_env(), cwd=tmp_path,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    result = json.loads(proc.stdout)
+    assert result["fit_inputs"] == "applied"
+    for stage, (a, b) in TRUE.items():
+        st = result[stage]
+        # targets of issue 11: b within 5 %, every 95 % interval holding the truth
+        assert abs(st["b"] / b - 1.0) < 0.05, (stage, st)
+        lo, hi = st["b_ci95"]
+        assert lo <= b <= hi, (stage, st)
+        lo, hi = st["a_ci95"]
+        assert lo <= a + b * KV <= hi, (stage, st)
+        assert st["fit_ratio"] < 0.01, (stage, st)  # the model explains the motion
+    assert abs(result["coarse"]["a"] / 3.0 - 1.0) < 0.15
+    # the loop's delay, measured per period: the command of a sample drives later periods
+    stats = result["delay_stats_periods"]
+    assert result["delay_periods"] >= 1 and stats["max"] >= stats["p95"] >= stats["median"] >= 1
+    assert stats["periods_known_fraction"] > 0.9
+    assert result["loop"]["ticks"] > 0
+    assert json.loads((out / "identify.json").read_text()) == result
