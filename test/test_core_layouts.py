@@ -51,5 +51,8 @@ def test_composed_roles() -> None:
 
     assert parse_roles("all") == ("trajectory", "controller", "stage")
     assert parse_roles("stage+controller") == ("controller", "stage")
+    assert parse_roles("stage+excitation") == ("stage", "excitation")  # identify --run
+    with pytest.raises(ConfigurationError, match="excitation with controller"):
+        parse_roles("stage+controller+excitation")
     with pytest.raises(ConfigurationError, match="--nodes = 'stage\\+planner'"):
         parse_roles("stage+planner")

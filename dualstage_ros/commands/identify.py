@@ -33,6 +33,7 @@ from ..core.errors import ConfigurationError, DualStageError, InputError
 __all__ = ["register", "run"]
 
 EXCITATION = "excitation"
+LAYOUTS = ("separate", "stage+excitation")
 
 
 def register(subparsers: Any) -> None:
@@ -47,6 +48,13 @@ def register(subparsers: Any) -> None:
     p.add_argument("--run", action="store_true", help="run the excitation experiment, then fit")
     p.add_argument("--config", metavar="FILE", help="parameter YAML (default: the package's)")
     p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
+    p.add_argument(
+        "--layout",
+        choices=LAYOUTS,
+        help="processes: separate (stage, excitation, recorder) or stage+excitation (composed: "
+        "the excitation answers each sample before the stage's next tick); default: separate in "
+        "lockstep, stage+excitation in realtime",
+    )
     p.add_argument("--out", metavar="DIR", help="output directory (default runs/identify-<time>)")
     p.add_argument("--json", action="store_true", help="print one JSON object (SI units)")
     p.add_argument("--domain-id", metavar="N", type=int, help="ROS_DOMAIN_ID (default: free)")
@@ -91,6 +99,13 @@ def excitation_config(cfg: Any, args: argparse.Namespace) -> Any:
     if args.seed is not None:
         changes["seed"] = int(args.seed)
     return ExcitationConfig(**changes)
+
+
+def _layout(args: argparse.Namespace) -> str:
+    """The process layout of ``--run`` (``--layout``, else by mode)."""
+    if args.layout is not None:
+        return str(args.layout)
+    return "stage+excitation" if args.mode == "realtime" else "separate"
 
 
 def _windows(exc: Any, t0: float) -> dict[str, tuple[float, float]]:
@@ -183,7 +198,7 @@ def _run_experiment(args: argparse.Namespace, out: Path) -> tuple[Path, Any, flo
     """Start recorder + excitation + stage, run the experiment; returns (bag, exc, wall s)."""
     from ..config import dump_yaml, load_sim_config
     from ..launcher import python_module_argv
-    from .run import RECORDER, STAGE, RunPlan, _node_params, execute, run_yaml
+    from .run import COMPOSED, RECORDER, STAGE, RunPlan, _node_params, execute, run_yaml
 
     cfg = load_sim_config(args.config)
     exc = excitation_config(cfg, args)
@@ -194,16 +209,21 @@ def _run_experiment(args: argparse.Namespace, out: Path) -> tuple[Path, Any, flo
     config_file = out / "config.yaml"
     ready_file = out / "logs" / f"{RECORDER}.ready"
     ros_args = ["--ros-args", "--params-file", str(params_file)]
-    children = {
-        RECORDER: python_module_argv(f"dualstage_ros.nodes.{RECORDER}", *ros_args),
-        EXCITATION: python_module_argv(f"dualstage_ros.nodes.{EXCITATION}", *ros_args),
-        STAGE: python_module_argv(f"dualstage_ros.nodes.{STAGE}", *ros_args),
-    }
+    layout = _layout(args)
+    children = {RECORDER: python_module_argv(f"dualstage_ros.nodes.{RECORDER}", *ros_args)}
+    if layout == "separate":
+        children[EXCITATION] = python_module_argv(f"dualstage_ros.nodes.{EXCITATION}", *ros_args)
+        children[STAGE] = python_module_argv(f"dualstage_ros.nodes.{STAGE}", *ros_args)
+    else:
+        children[COMPOSED] = python_module_argv(
+            "dualstage_ros.nodes.composed", "--nodes", layout, *ros_args
+        )
     duration = exc.duration_s
     plan = RunPlan(
         cfg=dataclasses.replace(cfg, duration_s=duration),
         mode=args.mode,
-        compose=False,
+        compose=layout != "separate",
+        layout=layout,
         duration_s=duration,
         move_starts_s=(),
         out_dir=out,

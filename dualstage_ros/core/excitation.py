@@ -17,7 +17,8 @@ Each stage runs a PID law on its own measurement (``j = 1`` coarse, ``2`` fine):
 - fine: in its phase the input is a feedforward ``f_2`` of random **doublets** (``+A`` for
   ``n`` periods, ``-A`` for ``2 n``, ``+A`` for ``n``: a double integrator returns to rest where it
   started; ``|A|`` in ``[0.5, 1] x fine_input``, random sign, ``n dt`` in ``[0.6, 1] x T`` with
-  ``fine_input b_2 T^2 = amplitude_2``, the peak excursion), ``(r_2, w_2)`` the nominal model's
+  ``fine_input b_2 T^2 = amplitude_2``, the peak excursion; at least 6 periods, with ``|A|``
+  lowered to keep the peak at a low rate), ``(r_2, w_2)`` the nominal model's
   response to it, and the PID only a weak hold (``W_2``) of the deviation from that response
   (friction, disturbances, model error); else it holds neutral (``f_2 = r_2 = w_2 = 0``).
 
@@ -197,6 +198,11 @@ class ExcitationStatus(Enum):
     ABORTED = "aborted"
 
 
+#: shortest doublet step [periods]: the motion reverses at most every ~6 samples (the fit
+#: refuses a record that reverses in more than 10 % of its samples)
+_MIN_DOUBLET_PERIODS = 6
+
+
 def _staircase(seed: int, n: int) -> list[float]:
     rng = random.Random(seed)
     return [rng.uniform(-1.0, 1.0) for _ in range(n)]
@@ -237,8 +243,13 @@ class StageExcitation:
         rng = random.Random(c.seed + 7919)
         m = m0
         while True:
-            n = max(1, round(rng.uniform(0.6, 1.0) * t_max / dt))
+            n = round(rng.uniform(0.6, 1.0) * t_max / dt)
             amp = c.fine_input * rng.uniform(0.5, 1.0) * (1.0 if rng.random() < 0.5 else -1.0)
+            if n < _MIN_DOUBLET_PERIODS:  # a low rate: longer and smaller, same peak
+                n = _MIN_DOUBLET_PERIODS
+                amp = math.copysign(
+                    min(abs(amp), c.fine_amplitude_m / (nominal.fine.b * (n * dt) ** 2)), amp
+                )
             if m + 4 * n > m_end:
                 break
             for i in range(4 * n):

@@ -8,7 +8,9 @@ topics (a ``-r __ns:=/axis`` remap moves them all), so the same YAML applies.
 ``stage_simulator``) or a ``+``-joined subset of ``trajectory``, ``controller``, ``stage``, e.g.
 ``stage+controller``: the recommended realtime layout at 1 kHz and above (docs/nodes.md), the
 controller beside the stage as ros2_control's controller_manager runs controllers beside the
-hardware interface, the trajectory generator in its own process.
+hardware interface, the trajectory generator in its own process. ``excitation`` (the
+identification experiment, in place of the trajectory generator and the controller):
+``stage+excitation``, the realtime layout of ``dualstage identify --run``.
 
 The loop's topics published in this process (stage: ``/clock``, ``joint_states``; controller:
 ``command``; trajectory: ``reference``) are handed to the other nodes of the process by a
@@ -41,6 +43,7 @@ ROLES: dict[str, frozenset[str]] = {
     "trajectory": frozenset({"reference"}),
     "controller": frozenset({"command"}),
     "stage": frozenset({"/clock", "joint_states"}),
+    "excitation": frozenset({"command", "reference"}),
 }
 
 
@@ -49,18 +52,24 @@ def parse_roles(text: str) -> tuple[str, ...]:
     stage); raises :class:`ConfigurationError` naming the unknown role."""
     text = text.strip()
     if text == "all":
-        return tuple(ROLES)
+        return ("trajectory", "controller", "stage")
     names = [x.strip() for x in text.split("+") if x.strip()]
     bad = [x for x in names if x not in ROLES]
+    if "excitation" in names and ("controller" in names or "trajectory" in names):
+        bad.append("excitation with controller/trajectory")
     if bad or not names:
+        what = f" ({', '.join(bad)})" if bad else ""
         raise ConfigurationError(
-            f"--nodes = {text!r}: expected 'all' or a '+'-joined subset of "
-            f"{', '.join(ROLES)} (e.g. 'stage+controller')"
+            f"--nodes = {text!r}{what}: expected 'all' or a '+'-joined subset of "
+            f"{', '.join(ROLES)} (e.g. 'stage+controller'; excitation stands in for the "
+            "controller and the trajectory)"
         )
     return tuple(r for r in ROLES if r in names)
 
 
-def build_nodes(bus: LocalBus | None = None, roles: Sequence[str] = tuple(ROLES)) -> list[Node]:
+def build_nodes(
+    bus: LocalBus | None = None, roles: Sequence[str] = ("trajectory", "controller", "stage")
+) -> list[Node]:
     """The nodes of ``roles`` (the stage configured and activated when ``autostart``); with
     ``bus`` the loop's topics between them are delivered in-process (they are still
     published). ``bus.topics`` should be those published by ``roles`` (:data:`ROLES`)."""
@@ -69,6 +78,10 @@ def build_nodes(bus: LocalBus | None = None, roles: Sequence[str] = tuple(ROLES)
         nodes.append(TrajectoryGenerator(bus=bus))
     if "controller" in roles:
         nodes.append(PCSMCControllerNode(bus=bus))
+    if "excitation" in roles:
+        from .excitation import ExcitationNode
+
+        nodes.append(ExcitationNode(bus=bus))
     if "stage" in roles:
         stage = StageSimulator(bus=bus)
         stage.autostart()
@@ -101,13 +114,26 @@ def main(args: Sequence[str] | None = None) -> int:
         return nodes_built
 
     def done() -> bool:
+        if _aborted(nodes_built):
+            _flush(nodes_built)
+            return True
         stages = [n for n in nodes_built if isinstance(n, StageSimulator)]
         if not (stages and stages[0].done and stages[0].cfg.exit_when_done):
             return False
         _flush(nodes_built)
         return True
 
-    return run_nodes("dualstage_composed", factory, argv, done=done, bus=bus)
+    def exit_code() -> int:
+        from .excitation import ABORT_EXIT
+
+        return ABORT_EXIT if _aborted(nodes_built) else 0
+
+    return run_nodes("dualstage_composed", factory, argv, done=done, bus=bus, exit_code=exit_code)
+
+
+def _aborted(nodes: Sequence[Node]) -> bool:
+    """An identification experiment in this process aborted (it exits with status 3)."""
+    return any(bool(getattr(n, "aborted", False)) for n in nodes)
 
 
 def _flush(nodes: Sequence[Node], timeout_s: float = 2.0) -> None:

@@ -46,7 +46,14 @@ from ..core.simulate import period_ns
 from ..core.spec import from_flat
 from ..core.trajectory import RefSample
 from ..params import ParameterGuard, prefixed_specs
-from ._common import common_specs, recorder_spec, run_nodes, set_rt_priority, wait_for_readers
+from ._common import (
+    LocalBus,
+    common_specs,
+    recorder_spec,
+    run_nodes,
+    set_rt_priority,
+    wait_for_readers,
+)
 
 __all__ = ["ExcitationNode", "main"]
 
@@ -89,8 +96,9 @@ def _ignore(_msg: Any) -> None:
 class ExcitationNode(Node):
     """joint_states -> command of the identification experiment (module docstring)."""
 
-    def __init__(self, **kwargs: Any) -> None:
+    def __init__(self, bus: LocalBus | None = None, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
+        self._bus = bus
         self.params = ParameterGuard(
             self, _specs(), _build, read_only=tuple(_specs()), on_change=None
         )
@@ -107,7 +115,12 @@ class ExcitationNode(Node):
         self.steps = 0
         self._pub_cmd = self.create_publisher(Float64MultiArray, "command", qos.COMMAND)
         self._pub_ref = self.create_publisher(JointState, "reference", qos.REFERENCE)
-        self.create_subscription(JointState, "joint_states", self._on_state, qos.JOINT_STATES)
+        # composed with the stage (``dualstage_composed --nodes stage+excitation``): its samples
+        # in-process, the command handed back before its next tick
+        if bus is None or not bus.carries("joint_states"):
+            self.create_subscription(JointState, "joint_states", self._on_state, qos.JOINT_STATES)
+        else:
+            bus.subscribe("joint_states", self._on_state)
         # the node stands in for the trajectory generator and the controller: it holds the
         # readers the stage's start rule counts for both (/clock and, in realtime, a second
         # joint_states reader: the trajectory's; reference: the controller's)
@@ -126,8 +139,9 @@ class ExcitationNode(Node):
     def _gate_readers(self) -> None:
         self._readers_ok = True
         rec = int(self.cfg.wait_for_recorder)
+        here = self._bus is not None and self._bus.carries("command")
         if not (
-            wait_for_readers(self._pub_cmd, 1 + rec, 5.0)
+            wait_for_readers(self._pub_cmd, (0 if here else 1) + rec, 5.0)
             and wait_for_readers(self._pub_ref, rec, 5.0)
         ):
             self.get_logger().warning("readers of command/reference not matched after 5 s")
@@ -160,11 +174,15 @@ class ExcitationNode(Node):
             r1, r2 = self.exc.targets(self.exc.elapsed(t))
             fill_reference(self._ref, stamp, RefSample(r1 + r2, 0.0, 0.0))
             self._pub_ref.publish(self._ref)
+            if self._bus is not None:
+                self._bus.deliver("reference", self._ref)
         if u1 is None:
             fill_command_plan(self._cmd, plan, stamp)
         else:
             fill_command(self._cmd, u1, u2, stamp)
         self._pub_cmd.publish(self._cmd)
+        if self._bus is not None:
+            self._bus.deliver("command", self._cmd)
         self._answered = stamp
         self.steps += 1
         if self.exc.status is ExcitationStatus.ABORTED and not self.aborted:
