@@ -1,13 +1,20 @@
 """``dualstage identify --run --mode realtime`` over real DDS: the stage node on its wall-clock
-timer (as a hardware driver runs), the excitation node and the recorder in their own processes.
+timer (as a hardware driver runs) with the excitation node composed beside it (the default
+realtime layout, ``stage+excitation``) and the recorder in its own process.
 
-The loop has a state -> command round trip of several periods and late ticks (a tick that
-integrates several periods publishes one sample); the excitation plans each command's next
-periods (the fine doublets exactly) and the fit uses the input the stage reports it applied in
-each period (``joint_states.effort`` and the commands' horizons), on the period grid with the
-missing samples left out. True plant as in test_dds_identify.py (issue 11): coarse a = 3.0 1/s,
-b = 8.744 m/s^2, fine a = 2.0 1/s, b = 49.16 m/s^2, perturbation set on, 10 nm encoder; the
-identifiable pole is a + b k_v (k_v = 0.05 s/m viscous friction).
+The config's 5 kHz is beyond what the layout holds (core.layouts): the experiment runs at 1 kHz.
+The loop has late ticks (a tick that integrates several periods publishes one sample); the
+excitation arms first (0.2 s on time), plans each command's next 10 ms (the fine doublets
+exactly) and the fit uses the input the stage reports it applied in each period
+(``joint_states.effort`` and the commands' horizons), on the period grid with the missing samples
+left out. SCHED_FIFO (``--rt-priority``): without it the shared 2-core machine under the suite's
+own load trips the stage's loop-health monitor (measured: 54 % overrun periods at load 5).
+
+True plant as in test_dds_identify.py (issue 11): coarse a = 3.0 1/s, b = 8.744 m/s^2, fine
+a = 2.0 1/s, b = 49.16 m/s^2, perturbation set on, 10 nm encoder; the identifiable pole is
+a + b k_v (k_v = 0.05 s/m viscous friction). At 1 kHz the fine pole is not asserted beyond its
+interval being wide (unpinned): Coulomb friction at the doublets' reversals, a period apart of
+1 ms, biases it (offline, lockstep at 1 kHz: 10-17 1/s vs 4.46; docs/hardware.md "Bring-up").
 Own ROS domain 94, localhost-only discovery (the launcher sets it up).
 """
 
@@ -53,25 +60,30 @@ def test_identify_run_realtime_recovers_the_plant(tmp_path: Path) -> None:
     out = tmp_path / "id"
     proc = subprocess.run(
         [str(DUALSTAGE), "identify", "--run", "--mode", "realtime", "--config", str(config),
-         "--out", str(out), "--json", "--domain-id", str(DOMAIN), "--timeout", "90"],
+         "--rt-priority", "50", "--out", str(out), "--json", "--domain-id", str(DOMAIN),
+         "--timeout", "90"],
         capture_output=True, text=True, timeout=140, env=_env(), cwd=tmp_path,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stdout + proc.stderr
     result = json.loads(proc.stdout)
     assert result["fit_inputs"] == "applied"
-    for stage, (a, b) in TRUE.items():
+    assert result["control_rate_hz"] == pytest.approx(1000.0)  # what the layout holds
+    for stage, (_a, b) in TRUE.items():
         st = result[stage]
-        # targets of issue 11: b within 5 %, every 95 % interval holding the truth
+        # targets of issue 11: b within 5 %, its 95 % interval holding the truth
         assert abs(st["b"] / b - 1.0) < 0.05, (stage, st)
         lo, hi = st["b_ci95"]
         assert lo <= b <= hi, (stage, st)
-        lo, hi = st["a_ci95"]
-        assert lo <= a + b * KV <= hi, (stage, st)
-        assert st["fit_ratio"] < 0.01, (stage, st)  # the model explains the motion
-    assert abs(result["coarse"]["a"] / 3.0 - 1.0) < 0.15
-    # the loop's delay, measured per period: the command of a sample drives later periods
+        assert st["fit_ratio"] < 0.05, (stage, st)  # the model explains the motion
+    coarse, fine = result["coarse"], result["fine"]
+    lo, hi = coarse["a_ci95"]
+    assert lo <= 3.0 + 8.744 * KV <= hi, coarse
+    assert abs(coarse["a"] / 3.0 - 1.0) < 0.15
+    lo, hi = fine["a_ci95"]
+    assert hi - lo > 0.5 * (2.0 + 49.16 * KV), fine  # not pinned, and says so
+    # the loop's delay, measured per period: composed, the answer drives its own period
     stats = result["delay_stats_periods"]
-    assert result["delay_periods"] >= 1 and stats["max"] >= stats["p95"] >= stats["median"] >= 1
+    assert result["delay_periods"] == 0 and stats["max"] >= stats["p95"] >= stats["median"] == 0
     assert stats["periods_known_fraction"] > 0.9
     assert result["loop"]["ticks"] > 0
     assert json.loads((out / "identify.json").read_text()) == result

@@ -55,7 +55,21 @@ def register(subparsers: Any) -> None:
         "the excitation answers each sample before the stage's next tick); default: separate in "
         "lockstep, stage+excitation in realtime",
     )
+    p.add_argument(
+        "--rate",
+        metavar="HZ",
+        type=float,
+        help="control rate of the experiment (default: the config's; realtime: at most the rate "
+        "the layout holds, core.layouts: 1 kHz composed, 500 Hz separate)",
+    )
     p.add_argument("--out", metavar="DIR", help="output directory (default runs/identify-<time>)")
+    p.add_argument(
+        "--rt-priority",
+        metavar="N",
+        type=int,
+        default=0,
+        help="SCHED_FIFO priority of the nodes (realtime; 0 = normal scheduling, as dualstage run)",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object (SI units)")
     p.add_argument("--domain-id", metavar="N", type=int, help="ROS_DOMAIN_ID (default: free)")
     p.add_argument("--timeout", metavar="S", type=float, default=0.0, help="wall limit [s]")
@@ -83,15 +97,21 @@ def excitation_config(cfg: Any, args: argparse.Namespace) -> Any:
     """The experiment of ``--run``: defaults, the stage's stroke, the options."""
     from ..core.excitation import ExcitationConfig
 
-    # hold bandwidths within the rate: W dt <= 0.05 rad/sample (250 rad/s at 5 kHz); realtime:
-    # each command plans the next 10 ms (the stage plays them through late ticks)
+    # hold bandwidths within the rate: fine W dt <= 0.2 rad/sample (250 rad/s at 5 kHz, 200 at
+    # 1 kHz: the fine stage must be held against its disturbances), coarse <= 0.05
     rate = float(cfg.control_rate_hz)
     changes: dict[str, Any] = {
         "fine_stroke_m": float(cfg.plant.fine_stroke_m),
-        "fine_bandwidth_rad_s": min(250.0, 0.05 * rate),
+        "fine_bandwidth_rad_s": min(250.0, 0.2 * rate),
         "coarse_bandwidth_rad_s": min(20.0, 0.05 * rate),
-        "horizon_periods": min(500, max(5, round(0.01 * rate))) if args.mode == "realtime" else 1,
     }
+    if args.mode == "realtime":
+        # each command plans the next 10 ms; the experiment starts once the loop has sampled
+        # on time (gaps within half the horizon) for 0.2 s
+        h = min(500, max(5, round(0.01 * rate)))
+        changes.update(horizon_periods=h, arm_s=0.2, arm_max_gap_periods=max(1, h // 2))
+    else:
+        changes["horizon_periods"] = 1
     if args.coarse_amplitude is not None:
         changes["coarse_amplitude_m"] = float(args.coarse_amplitude)
     if args.fine_fraction is not None:
@@ -99,6 +119,41 @@ def excitation_config(cfg: Any, args: argparse.Namespace) -> Any:
     if args.seed is not None:
         changes["seed"] = int(args.seed)
     return ExcitationConfig(**changes)
+
+
+def _experiment_rate(cfg: Any, args: argparse.Namespace, quiet: bool) -> Any:
+    """The configuration at the experiment's rate: ``--rate``, else the config's; in realtime
+    at most the rate the layout holds (``core.layouts.HELD_RATE_HZ``; the identified model is
+    continuous, ``dualstage tune --rate`` takes the loop's rate). A ``--rate`` the layout does
+    not hold is warned, far beyond it refused (as ``dualstage run``)."""
+    from ..core.layouts import HELD_RATE_HZ, LayoutCheck, check_realtime_layout
+
+    rate = float(cfg.control_rate_hz)
+    if args.rate is not None:
+        if not (args.rate > 0.0 and args.rate <= 1e6):
+            raise ConfigurationError(f"--rate = {args.rate!r}: expected a rate in (0, 1e6] Hz")
+        rate = float(args.rate)
+    if args.mode == "realtime":
+        # the excitation stands in for the controller: the layouts of dualstage run
+        layout = "separate" if _layout(args) == "separate" else "stage+controller"
+        held = HELD_RATE_HZ[layout]
+        if args.rate is None and rate > held:
+            if not quiet:
+                print(
+                    f"[dualstage identify] realtime experiment at {held:g} Hz (the config's "
+                    f"{rate:g} Hz is beyond what the {_layout(args)} layout holds: "
+                    "core.layouts; --rate to choose)",
+                    file=sys.stderr,
+                )
+            rate = held
+        verdict = check_realtime_layout(rate, layout)
+        if verdict.check is LayoutCheck.REFUSE:
+            raise ConfigurationError(f"--rate {rate:g}: {verdict.reason}")
+        if verdict.check is LayoutCheck.WARN and not quiet:
+            print(f"[dualstage identify] warning: {verdict.reason}", file=sys.stderr)
+    if rate == float(cfg.control_rate_hz):
+        return cfg
+    return dataclasses.replace(cfg, control_rate_hz=rate)
 
 
 def _layout(args: argparse.Namespace) -> str:
@@ -200,7 +255,7 @@ def _run_experiment(args: argparse.Namespace, out: Path) -> tuple[Path, Any, flo
     from ..launcher import python_module_argv
     from .run import COMPOSED, RECORDER, STAGE, RunPlan, _node_params, execute, run_yaml
 
-    cfg = load_sim_config(args.config)
+    cfg = _experiment_rate(load_sim_config(args.config), args, quiet=args.quiet or args.json)
     exc = excitation_config(cfg, args)
     bag_dir = out / "bag"
     if bag_dir.exists():
@@ -224,6 +279,7 @@ def _run_experiment(args: argparse.Namespace, out: Path) -> tuple[Path, Any, flo
         mode=args.mode,
         compose=layout != "separate",
         layout=layout,
+        rt_priority=args.rt_priority,
         duration_s=duration,
         move_starts_s=(),
         out_dir=out,
@@ -236,9 +292,16 @@ def _run_experiment(args: argparse.Namespace, out: Path) -> tuple[Path, Any, flo
     out.mkdir(parents=True, exist_ok=True)
     ready_file.unlink(missing_ok=True)
     config_file.write_text(dump_yaml(plan.cfg))
-    node_params = _node_params(args.mode, duration, bag_dir, ready_file, config_file)
-    # no trajectory generator (the excitation node stands in): nothing announces a move start
-    node_params["stage_simulator"]["wait_for_move_start"] = False
+    if not 0 <= args.rt_priority <= 99:
+        raise ConfigurationError(
+            f"--rt-priority = {args.rt_priority}: expected an integer in [0, 99]"
+        )
+    node_params = _node_params(
+        args.mode, duration, bag_dir, ready_file, config_file, rt_priority=args.rt_priority
+    )
+    # no trajectory generator: the excitation node announces the start (move_start) after
+    # arming in realtime (the stage's duration counts from it); lockstep starts at step 0
+    node_params["stage_simulator"]["wait_for_move_start"] = args.mode == "realtime"
     node_params[EXCITATION] = {
         "use_sim_time": False,
         "excitation": dataclasses.asdict(exc),

@@ -138,6 +138,25 @@ class ExcitationConfig:
         lo=1,
         hi=500,
     )
+    arm_s: float = param(
+        0.0,
+        "realtime: hold both stages until the loop has sampled on time (no sample gap beyond "
+        "arm_max_gap_periods) for this long, then start the experiment (0 = at the first sample)",
+        unit="s",
+        lo=0.0,
+        hi=60.0,
+    )
+    arm_max_gap_periods: int = param(
+        5, "largest sample gap (periods) of an on-time loop while arming", lo=1, hi=1000
+    )
+    arm_timeout_s: float = param(
+        5.0,
+        "abort when the loop has not been on time for arm_s within this time",
+        unit="s",
+        lo=0.0,
+        lo_open=True,
+        hi=600.0,
+    )
     seed: int = param(1, "seed of the staircase levels and the doublets", lo=0, hi=2**31 - 1)
 
     def __post_init__(self) -> None:
@@ -225,8 +244,16 @@ class StageExcitation:
         self._ff, self._rff, self._vff = self._doublets(nominal)
         n_all = len(self._ff)
         self._r1off = [self._coarse_offset(m * self.dt) for m in range(n_all)]
+        self._zoh = tuple(
+            (math.exp(-st.a * dt), dt * phi1(st.a * dt), dt * dt * phi2(st.a * dt), st.b)
+            for st in (nominal.coarse, nominal.fine)
+        )
         self._int = [0.0, 0.0]
-        self._t0: float | None = None
+        self._t0: float | None = None  # the experiment's start (armed)
+        self._first: float | None = None  # the first sample
+        self._last_bad = 0.0  # the last sample after a gap beyond arm_max_gap_periods
+        self._t_prev: float | None = None
+        self.started_at: float | None = None  # sample time [s] the experiment started at
         self._start = (0.0, 0.0)
         self._prev: tuple[float, float, float] | None = None
         self.status = ExcitationStatus.RUNNING
@@ -264,7 +291,7 @@ class StageExcitation:
         return ff, r, v
 
     def elapsed(self, t: float) -> float:
-        """Experiment time [s] of the sample time ``t`` (0 before the first step)."""
+        """Experiment time [s] of the sample time ``t`` (0 before it started: arming)."""
         return 0.0 if self._t0 is None else t - self._t0
 
     def phase(self, t: float) -> str:
@@ -330,36 +357,54 @@ class StageExcitation:
         if not all(math.isfinite(x) for x in (t, y1, y2)):
             self._abort(f"non-finite sample t={t!r}, y1={y1!r}, y2={y2!r}")
             return zero
-        if self._t0 is None:
-            self._t0 = t
-            self._start = (y1, y2)
         c = self.config
-        te = t - self._t0
-        if abs(y1 - self._start[0]) > c.window_factor * c.coarse_amplitude_m:
-            self._abort(
-                f"coarse stage left its window: |y1 - y1_start| = {abs(y1 - self._start[0]):.3g} m"
-                f" > {c.window_factor:g} x coarse_amplitude_m = "
-                f"{c.window_factor * c.coarse_amplitude_m:.3g} m"
-            )
-            return zero
+        if self._first is None:
+            self._first = self._last_bad = t
+            self._start = (y1, y2)
+        lim1 = c.window_factor * c.coarse_amplitude_m
         lim2 = min(c.window_factor * c.fine_amplitude_m, 0.9 * c.fine_stroke_m)
-        if abs(y2) > lim2:
-            self._abort(f"fine stage left its window: |y2| = {abs(y2):.3g} m > {lim2:.3g} m")
+        why = ""
+        if abs(y1 - self._start[0]) > lim1:
+            why = (
+                f"coarse stage left its window: |y1 - y1_start| = {abs(y1 - self._start[0]):.3g} m"
+                f" > {c.window_factor:g} x coarse_amplitude_m = {lim1:.3g} m"
+            )
+        elif abs(y2) > lim2:
+            why = f"fine stage left its window: |y2| = {abs(y2):.3g} m > {lim2:.3g} m"
+        if self._t0 is None:  # arming: hold until the loop samples on time (module doc)
+            gap = self._t_prev is not None and t - self._t_prev > (c.arm_max_gap_periods + 0.5) * (
+                self.dt
+            )
+            if gap or why:  # a late tick, or a stage not (yet) within its window
+                self._last_bad = t
+            self._t_prev = t
+            if t - self._last_bad >= c.arm_s - 1e-9 * self.dt and not why:
+                self._t0 = self.started_at = t
+            elif t - self._first > c.arm_timeout_s:
+                self._abort(
+                    f"the loop did not sample on time (gaps <= {c.arm_max_gap_periods} periods)"
+                    f" with both stages within their windows for arm_s = {c.arm_s:g} s within "
+                    f"arm_timeout_s = {c.arm_timeout_s:g} s" + (f" ({why})" if why else "")
+                )
+                return zero
+        elif why:
+            self._abort(why)
             return zero
-        if self.phase(te) == "done":
+        te = 0.0 if self._t0 is None else t - self._t0
+        if self._t0 is not None and self.phase(te) == "done":
             self.status = ExcitationStatus.DONE
             return zero
         if v1 is None or v2 is None:
-            if self._prev is None or te <= self._prev[0]:
+            if self._prev is None or t <= self._prev[0]:
                 ev1 = ev2 = 0.0
             else:
-                h = te - self._prev[0]
+                h = t - self._prev[0]
                 ev1, ev2 = (y1 - self._prev[1]) / h, (y2 - self._prev[2]) / h
             v1 = ev1 if v1 is None else v1
             v2 = ev2 if v2 is None else v2
         # the integrators run over the real interval since the last sample (a late tick)
-        h_int = self.dt if self._prev is None else max(self.dt, te - self._prev[0])
-        self._prev = (te, y1, y2)
+        h_int = self.dt if self._prev is None else max(self.dt, t - self._prev[0])
+        self._prev = (t, y1, y2)
         m = self._period(te)
         um = c.u_max
         ff, rff, vff, r1off = self._ff, self._rff, self._vff, self._r1off
@@ -376,14 +421,29 @@ class StageExcitation:
             self._int[0] += e1 * h_int
         if -um < u20 < um:
             self._int[1] += e2 * h_int
-        # the horizon: the doublets as planned, the feedback of this sample held
+        # the horizon: the same law on the nominal model's rollout from this sample (the
+        # doublets as planned; the integrators' part, their estimate of the disturbance, held
+        # and not predicted), so a long late tick plays a loop that settles, not a held push
         out: list[float] = []
-        u1 = um if u10 > um else (-um if u10 < -um else u10)
-        fb2 = u20 - ff[m]
+        (ce1, cg1, ch1, b1), (ce2, cg2, ch2, b2) = self._zoh
+        d1, d2 = ki1 * i1, ki2 * i2
+        py1, pv1, py2, pv2 = y1, v1, y2, v2
+        r0 = self._start[0]
         for i in range(horizon):
-            u2 = fb2 + ff[m + i if m + i < last else last]
+            mi = m + i if m + i < last else last
+            if i:
+                u1 = d1 + kp1 * (r0 + r1off[mi] - py1) - kd1 * pv1
+                u2 = ff[mi] + d2 + kp2 * (rff[mi] - py2) - kd2 * (pv2 - vff[mi])
+            else:
+                u1, u2 = u10, u20
+            u1 = um if u1 > um else (-um if u1 < -um else u1)
+            u2 = um if u2 > um else (-um if u2 < -um else u2)
             out.append(u1)
-            out.append(um if u2 > um else (-um if u2 < -um else u2))
+            out.append(u2)
+            if i + 1 < horizon:
+                w1, w2 = u1 - d1, u2 - d2
+                py1, pv1 = py1 + cg1 * pv1 + ch1 * b1 * w1, ce1 * pv1 + cg1 * b1 * w1
+                py2, pv2 = py2 + cg2 * pv2 + ch2 * b2 * w2, ce2 * pv2 + cg2 * b2 * w2
         return out
 
 

@@ -29,6 +29,13 @@ golden-section search (variable projection). ``d`` is the integer delay with the
 residual over ``0 .. max_delay``: the measured delay. By default each stage is fitted on the
 span of the record where it is excited (:func:`excited_window`).
 
+With the input each period actually got (:class:`~.timing.AppliedInputs`, what the stage
+reports: a realtime loop's late answers and late ticks included) the record is fitted on the
+period grid with ``w_k = u_applied,k`` (``d = 0``): the recursion runs over every period, the
+residual only where there is a sample (a late tick integrates several periods and publishes one),
+segments with an unknown input are left out; the delay is then measured per period (the
+applied input's source command), not searched.
+
 Confidence intervals (95 %): the covariance of ``(a, b, b c, b F_c)`` from the Jacobian ``J``
 of the projected residual, the larger of the classical ``sigma^2 (J'J)^-1`` and the
 segment-clustered sandwich ``(J'J)^-1 (sum_s J_s' r_s r_s' J_s) (J'J)^-1 S/(S-1)`` (residuals

@@ -34,9 +34,11 @@ from .. import qos
 from ..conversions import (
     fill_command,
     fill_command_plan,
+    fill_move_start,
     fill_reference,
     joint_states_to_sample,
     make_command,
+    make_move_start,
     make_reference,
 )
 from ..core.errors import DualStageError
@@ -115,6 +117,11 @@ class ExcitationNode(Node):
         self.steps = 0
         self._pub_cmd = self.create_publisher(Float64MultiArray, "command", qos.COMMAND)
         self._pub_ref = self.create_publisher(JointState, "reference", qos.REFERENCE)
+        # the experiment's start (after arming, realtime): the stage counts its duration from
+        # it and the bag's time axis starts there (as a move's start)
+        self._event = make_move_start()
+        self._pub_event = self.create_publisher(Float64MultiArray, "move_start", qos.MOVE_START)
+        self._started = False
         # composed with the stage (``dualstage_composed --nodes stage+excitation``): its samples
         # in-process, the command handed back before its next tick
         if bus is None or not bus.carries("joint_states"):
@@ -171,6 +178,14 @@ class ExcitationNode(Node):
                 plan = self.exc.plan(t, y1, y2, None, None, self._horizon)
             else:
                 plan = self.exc.plan(t, y1, y2, vel[0], vel[1], self._horizon)
+            if not self._started and self.exc.started_at is not None:
+                self._started = True
+                fill_move_start(self._event, stamp, 0.0, 0.0, y1 + y2, 0, True)
+                self._pub_event.publish(self._event)  # transient-local
+                self.get_logger().info(
+                    f"experiment started at {stamp} ns (armed: the loop on time for "
+                    f"{self.cfg.excitation.arm_s:g} s)"
+                )
             r1, r2 = self.exc.targets(self.exc.elapsed(t))
             fill_reference(self._ref, stamp, RefSample(r1 + r2, 0.0, 0.0))
             self._pub_ref.publish(self._ref)
