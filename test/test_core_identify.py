@@ -239,6 +239,52 @@ def test_excitation_is_bounded_and_aborts_outside_its_window() -> None:
     assert law.step(2e-3, 0.0, 0.0) == (0.0, 0.0)
 
 
+def test_realtime_experiment_arms_before_it_starts() -> None:
+    dt = 1.0 / RATE
+    exc = ExcitationConfig(arm_s=0.01, arm_max_gap_periods=2, arm_timeout_s=0.05)
+    law = StageExcitation(DualStageModel(), exc, dt)
+    law.step(0.0, 0.0, 0.0)
+    # a late tick (5 periods) with the fine stage outside its window: held, no abort, not started
+    law.step(5 * dt, 0.0, 0.9 * exc.fine_stroke_m)
+    assert law.status.value == "running" and law.started_at is None
+    k = 6
+    while law.started_at is None:  # on time and within the windows for arm_s: it starts
+        law.step(k * dt, 0.0, 0.0)
+        k += 1
+    assert law.started_at == pytest.approx((5 + round(0.01 * RATE)) * dt)
+    assert law.elapsed(law.started_at + 0.1) == pytest.approx(0.1)
+    law.step(k * dt, 0.0, 0.9 * exc.fine_stroke_m)  # started: the window aborts
+    assert law.status.value == "aborted" and "fine stage left its window" in law.reason
+    # a loop that never gets on time is refused after arm_timeout_s
+    law = StageExcitation(DualStageModel(), exc, dt)
+    k = 0
+    while law.status.value == "running":
+        law.step(k * dt, 0.0, 0.0)
+        k += 3
+    assert "did not sample on time" in law.reason and k * dt > exc.arm_timeout_s
+
+
+def test_the_horizon_plans_the_doublets_on_the_nominal_rollout() -> None:
+    # with the nominal plant itself (no perturbation, exact encoder) the rollout is the future:
+    # the pairs a command plans are the inputs the next samples compute
+    nominal = DualStageModel()
+    plant = PlantConfig(
+        coarse=nominal.coarse,
+        fine=nominal.fine,
+        perturbation=dataclasses.replace(PLANT.perturbation, enabled=False),
+    )
+    exc = ExcitationConfig(seed=3, horizon_periods=60, coarse_s=0.2, fine_s=0.1)
+    _run, applied, plans = simulate_excitation_record(plant, nominal, exc, RATE)
+    k0 = round((2 * exc.settle_s + exc.coarse_s + 0.02) * RATE)  # inside the fine phase
+    planned = np.array(plans[k0]).reshape(-1, 2)
+    got = applied.u[k0 : k0 + 60]
+    err = np.max(np.abs(planned - got), axis=0)
+    assert err[1] < 1e-12  # the fine stage: doublets and hold, exactly
+    # (not the coarse hold: its integrator's part is held over the horizon, standing for a
+    # disturbance this plant does not have, so its prediction drifts by design)
+    assert np.ptp(planned[:, 1]) > 0.2  # the doublets are in it
+
+
 # ----------------------------------------------------------------------------- tune
 
 

@@ -25,12 +25,20 @@ Each stage runs a PID law on its own measurement (``j = 1`` coarse, ``2`` fine):
 The held stage keeps its start position, so each stage is excited with the other held (issue 11).
 
 Loop delay (realtime, a hardware driver): :meth:`StageExcitation.plan` gives the inputs of the
-next ``horizon_periods`` periods (the command horizon of ``core.timing``): the doublets exactly,
-the feedback held. A late answer or a late tick therefore applies the planned excitation, and
-only the feedback of the holds is late: at ``W_2 = 250 rad/s`` (crossover ~425 rad/s, phase
-margin ~65 deg) 1 ms of delay costs ~24 deg (docs/hardware.md "Bring-up"). A closed-loop
-staircase of the fine stage at 400 rad/s (the first design) left its window across the
-realtime loop's ~1 ms round trip and late ticks.
+next ``horizon_periods`` periods (the command horizon of ``core.timing``): the same law on the
+nominal model's rollout from the sample (the doublets exactly; the integrators' part held). A
+late answer or a late tick therefore applies the planned excitation, and only the feedback of
+the holds is late: at ``W_2 = 250 rad/s`` (crossover ~425 rad/s, phase margin ~65 deg) 1 ms of
+delay costs ~24 deg; a long late tick plays a loop that settles on the nominal model rather
+than a held push. A closed-loop staircase of the fine stage at 400 rad/s with a single pair
+(the first design) left its window across the realtime loop's round trip and late ticks.
+
+Arming (realtime, ``arm_s > 0``): until the loop has sampled on time (no gap beyond
+``arm_max_gap_periods``) with both stages within their windows for ``arm_s``, the law holds
+both stages (phase ``hold`` at experiment time 0) and the window does not abort (a Python
+loop's first ticks come 10-100 ms apart; the stage host's own limits stay in force); then the
+experiment starts (:attr:`StageExcitation.started_at`). Not armed within ``arm_timeout_s``
+aborts.
 
 The excitation is bounded three ways: the amplitudes, the input bound ``u_max`` (the output is
 clipped there, far from the plant's saturation at 1), and a window: a stage farther than
@@ -133,8 +141,8 @@ class ExcitationConfig:
     )
     horizon_periods: int = param(
         25,
-        "pairs per command: the planned inputs of the next periods (doublets exact, feedback "
-        "held), so a late answer or a late tick of the stage applies the planned excitation",
+        "pairs per command: the planned inputs of the next periods (the law on the nominal "
+        "rollout, doublets exact), so a late answer or a late tick applies the planned excitation",
         lo=1,
         hi=500,
     )
@@ -345,7 +353,7 @@ class StageExcitation:
     ) -> list[float]:
         """The inputs of the ``horizon`` periods from the sample at ``t`` [s], flat pairs
         ``[u1, u2, u1', u2', ...]`` (the command horizon of ``core.timing``): the fine doublets
-        as planned, the feedback of this sample held. Zero once done or aborted."""
+        as planned, the feedback on the nominal model's rollout. Zero once done or aborted."""
         if not (isinstance(horizon, int) and 1 <= horizon <= self.config.horizon_periods):
             raise ConfigurationError(
                 f"horizon = {horizon!r}: expected an integer in [1, "
