@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -32,6 +33,7 @@ from ..core.errors import ConfigurationError, DualStageError, InputError
 __all__ = ["register", "run"]
 
 EXCITATION = "excitation"
+LAYOUTS = ("separate", "stage+excitation")
 
 
 def register(subparsers: Any) -> None:
@@ -46,7 +48,28 @@ def register(subparsers: Any) -> None:
     p.add_argument("--run", action="store_true", help="run the excitation experiment, then fit")
     p.add_argument("--config", metavar="FILE", help="parameter YAML (default: the package's)")
     p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
+    p.add_argument(
+        "--layout",
+        choices=LAYOUTS,
+        help="processes: separate (stage, excitation, recorder) or stage+excitation (composed: "
+        "the excitation answers each sample before the stage's next tick); default: separate in "
+        "lockstep, stage+excitation in realtime",
+    )
+    p.add_argument(
+        "--rate",
+        metavar="HZ",
+        type=float,
+        help="control rate of the experiment (default: the config's; realtime: at most the rate "
+        "the layout holds, core.layouts: 1 kHz composed, 500 Hz separate)",
+    )
     p.add_argument("--out", metavar="DIR", help="output directory (default runs/identify-<time>)")
+    p.add_argument(
+        "--rt-priority",
+        metavar="N",
+        type=int,
+        default=0,
+        help="SCHED_FIFO priority of the nodes (realtime; 0 = normal scheduling, as dualstage run)",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object (SI units)")
     p.add_argument("--domain-id", metavar="N", type=int, help="ROS_DOMAIN_ID (default: free)")
     p.add_argument("--timeout", metavar="S", type=float, default=0.0, help="wall limit [s]")
@@ -74,14 +97,21 @@ def excitation_config(cfg: Any, args: argparse.Namespace) -> Any:
     """The experiment of ``--run``: defaults, the stage's stroke, the options."""
     from ..core.excitation import ExcitationConfig
 
-    # loop bandwidths within the rate: w dt <= 0.08 rad/sample (400 rad/s at 5 kHz), which
-    # leaves room for a period or two of loop delay in realtime
+    # hold bandwidths within the rate: fine W dt <= 0.2 rad/sample (250 rad/s at 5 kHz, 200 at
+    # 1 kHz: the fine stage must be held against its disturbances), coarse <= 0.05
     rate = float(cfg.control_rate_hz)
     changes: dict[str, Any] = {
         "fine_stroke_m": float(cfg.plant.fine_stroke_m),
-        "fine_bandwidth_rad_s": min(400.0, 0.08 * rate),
-        "coarse_bandwidth_rad_s": min(20.0, 0.08 * rate),
+        "fine_bandwidth_rad_s": min(250.0, 0.2 * rate),
+        "coarse_bandwidth_rad_s": min(20.0, 0.05 * rate),
     }
+    if args.mode == "realtime":
+        # each command plans the next 10 ms; the experiment starts once the loop has sampled
+        # on time (gaps within half the horizon) for 0.2 s
+        h = min(500, max(5, round(0.01 * rate)))
+        changes.update(horizon_periods=h, arm_s=0.2, arm_max_gap_periods=max(1, h // 2))
+    else:
+        changes["horizon_periods"] = 1
     if args.coarse_amplitude is not None:
         changes["coarse_amplitude_m"] = float(args.coarse_amplitude)
     if args.fine_fraction is not None:
@@ -89,6 +119,48 @@ def excitation_config(cfg: Any, args: argparse.Namespace) -> Any:
     if args.seed is not None:
         changes["seed"] = int(args.seed)
     return ExcitationConfig(**changes)
+
+
+def _experiment_rate(cfg: Any, args: argparse.Namespace, quiet: bool) -> Any:
+    """The configuration at the experiment's rate: ``--rate``, else the config's; in realtime
+    at most the rate the layout holds (``core.layouts.HELD_RATE_HZ``; the identified model is
+    continuous, ``dualstage tune --rate`` takes the loop's rate). A ``--rate`` the layout does
+    not hold is warned, far beyond it refused (as ``dualstage run``)."""
+    from ..core.layouts import HELD_RATE_HZ, LayoutCheck, check_realtime_layout
+
+    rate = float(cfg.control_rate_hz)
+    if args.rate is not None:
+        if not (args.rate > 0.0 and args.rate <= 1e6):
+            raise ConfigurationError(f"--rate = {args.rate!r}: expected a rate in (0, 1e6] Hz")
+        rate = float(args.rate)
+    if args.mode == "realtime":
+        # the excitation stands in for the controller: the layouts of dualstage run
+        layout = "separate" if _layout(args) == "separate" else "stage+controller"
+        held = HELD_RATE_HZ[layout]
+        if args.rate is None and rate > held:
+            if not quiet:
+                print(
+                    f"[dualstage identify] realtime experiment at {held:g} Hz (the config's "
+                    f"{rate:g} Hz is beyond what the {_layout(args)} layout holds: "
+                    "core.layouts; --rate to choose)",
+                    file=sys.stderr,
+                )
+            rate = held
+        verdict = check_realtime_layout(rate, layout)
+        if verdict.check is LayoutCheck.REFUSE:
+            raise ConfigurationError(f"--rate {rate:g}: {verdict.reason}")
+        if verdict.check is LayoutCheck.WARN and not quiet:
+            print(f"[dualstage identify] warning: {verdict.reason}", file=sys.stderr)
+    if rate == float(cfg.control_rate_hz):
+        return cfg
+    return dataclasses.replace(cfg, control_rate_hz=rate)
+
+
+def _layout(args: argparse.Namespace) -> str:
+    """The process layout of ``--run`` (``--layout``, else by mode)."""
+    if args.layout is not None:
+        return str(args.layout)
+    return "stage+excitation" if args.mode == "realtime" else "separate"
 
 
 def _windows(exc: Any, t0: float) -> dict[str, tuple[float, float]]:
@@ -102,13 +174,24 @@ def _windows(exc: Any, t0: float) -> dict[str, tuple[float, float]]:
 def fit_bag(
     bag: Path, max_delay: int, exc: Any | None = None
 ) -> tuple[Any, Any, dict[str, tuple[float, float]] | None]:
-    """Load ``bag`` and fit it; with the experiment ``exc``, each stage on its own phase."""
-    from ..bag import load_run
+    """Load ``bag`` and fit it; with the experiment ``exc``, each stage on its own phase.
+
+    The fit uses the input applied in each period (``joint_states.effort`` and the commands'
+    horizons: ``bag.load_applied``) when the stage reports it for most periods, else the
+    commands (with the delay search)."""
+    from ..bag import load_applied, load_run
     from ..core.identify import identify_run
 
     data = load_run(bag)
     windows = _windows(exc, float(data.t[0])) if exc is not None else None
-    return identify_run(data, max_delay=max_delay, windows=windows), data, windows
+    try:
+        applied = load_applied(bag)
+    except InputError:
+        applied = None
+    if applied is not None and float(applied.known.mean()) < 0.5:
+        applied = None
+    fit = identify_run(data, max_delay=max_delay, windows=windows, applied=applied)
+    return fit, data, windows
 
 
 def plot_fit(fit: Any, path: Path, title: str) -> Path:
@@ -152,9 +235,15 @@ def format_fit(fit: Any) -> str:
             f"{f.coulomb:9.3g} [{f.coulomb_ci95[0]:.3g}, {f.coulomb_ci95[1]:.3g}]"
             f"{f.residual_rms_m * 1e6:9.3g} um"
         )
+    st = fit.delay_stats
+    how = (
+        f"measured per period: median, p95 {st['p95']:.3g}, max {st['max']:.3g} periods"
+        if st
+        else "smallest residual of 0..N"
+    )
     lines.append(
         f"delay: {fit.delay_periods} period(s) = {fit.delay_s * 1e3:.3g} ms at "
-        f"{fit.control_rate_hz:.6g} Hz (state -> applied command; smallest residual of 0..N)"
+        f"{fit.control_rate_hz:.6g} Hz (state -> applied command; {how})"
     )
     lines.append("intervals: 95 %; a includes any viscous friction (indistinguishable from it)")
     return "\n".join(lines)
@@ -164,9 +253,9 @@ def _run_experiment(args: argparse.Namespace, out: Path) -> tuple[Path, Any, flo
     """Start recorder + excitation + stage, run the experiment; returns (bag, exc, wall s)."""
     from ..config import dump_yaml, load_sim_config
     from ..launcher import python_module_argv
-    from .run import RECORDER, STAGE, RunPlan, _node_params, execute, run_yaml
+    from .run import COMPOSED, RECORDER, STAGE, RunPlan, _node_params, execute, run_yaml
 
-    cfg = load_sim_config(args.config)
+    cfg = _experiment_rate(load_sim_config(args.config), args, quiet=args.quiet or args.json)
     exc = excitation_config(cfg, args)
     bag_dir = out / "bag"
     if bag_dir.exists():
@@ -175,16 +264,22 @@ def _run_experiment(args: argparse.Namespace, out: Path) -> tuple[Path, Any, flo
     config_file = out / "config.yaml"
     ready_file = out / "logs" / f"{RECORDER}.ready"
     ros_args = ["--ros-args", "--params-file", str(params_file)]
-    children = {
-        RECORDER: python_module_argv(f"dualstage_ros.nodes.{RECORDER}", *ros_args),
-        EXCITATION: python_module_argv(f"dualstage_ros.nodes.{EXCITATION}", *ros_args),
-        STAGE: python_module_argv(f"dualstage_ros.nodes.{STAGE}", *ros_args),
-    }
+    layout = _layout(args)
+    children = {RECORDER: python_module_argv(f"dualstage_ros.nodes.{RECORDER}", *ros_args)}
+    if layout == "separate":
+        children[EXCITATION] = python_module_argv(f"dualstage_ros.nodes.{EXCITATION}", *ros_args)
+        children[STAGE] = python_module_argv(f"dualstage_ros.nodes.{STAGE}", *ros_args)
+    else:
+        children[COMPOSED] = python_module_argv(
+            "dualstage_ros.nodes.composed", "--nodes", layout, *ros_args
+        )
     duration = exc.duration_s
     plan = RunPlan(
         cfg=dataclasses.replace(cfg, duration_s=duration),
         mode=args.mode,
-        compose=False,
+        compose=layout != "separate",
+        layout=layout,
+        rt_priority=args.rt_priority,
         duration_s=duration,
         move_starts_s=(),
         out_dir=out,
@@ -197,9 +292,16 @@ def _run_experiment(args: argparse.Namespace, out: Path) -> tuple[Path, Any, flo
     out.mkdir(parents=True, exist_ok=True)
     ready_file.unlink(missing_ok=True)
     config_file.write_text(dump_yaml(plan.cfg))
-    node_params = _node_params(args.mode, duration, bag_dir, ready_file, config_file)
-    # no trajectory generator (the excitation node stands in): nothing announces a move start
-    node_params["stage_simulator"]["wait_for_move_start"] = False
+    if not 0 <= args.rt_priority <= 99:
+        raise ConfigurationError(
+            f"--rt-priority = {args.rt_priority}: expected an integer in [0, 99]"
+        )
+    node_params = _node_params(
+        args.mode, duration, bag_dir, ready_file, config_file, rt_priority=args.rt_priority
+    )
+    # no trajectory generator: the excitation node announces the start (move_start) after
+    # arming in realtime (the stage's duration counts from it); lockstep starts at step 0
+    node_params["stage_simulator"]["wait_for_move_start"] = args.mode == "realtime"
     node_params[EXCITATION] = {
         "use_sim_time": False,
         "excitation": dataclasses.asdict(exc),
@@ -212,6 +314,7 @@ def _run_experiment(args: argparse.Namespace, out: Path) -> tuple[Path, Any, flo
 
 def run(args: argparse.Namespace) -> int:
     """Entry point of ``dualstage identify``."""
+    from ..core.metrics import LOOP_TIMING_KEYS
     from ..launcher import Terminated, handle_termination_signals
 
     if args.run == (args.bag is not None):
@@ -239,9 +342,13 @@ def run(args: argparse.Namespace) -> int:
         bag = Path(args.bag)
         if not bag.exists():
             raise InputError(f"bag {str(bag)!r}: no such file or directory")
-    fit, _data, windows = fit_bag(bag, args.max_delay, exc)
+    fit, data, windows = fit_bag(bag, args.max_delay, exc)
     result: dict[str, Any] = fit.to_dict()
     result["bag"] = str(bag)
+    result["fit_inputs"] = "applied" if fit.delay_stats else "commands"
+    result["loop"] = {
+        k: data.info[k] for k in LOOP_TIMING_KEYS if k in data.info and math.isfinite(data.info[k])
+    }
     if windows is not None:
         result["windows_s"] = {k: list(v) for k, v in windows.items()}
     if wall is not None:
