@@ -52,11 +52,7 @@ def _start_loop(
     )
     sup.start(
         "trajectory_generator",
-        # arming off: these checks are about the stop and the restart, not about the loop's
-        # timing (a machine with a poor timing floor may take long to give 200 clean periods)
-        node_argv(
-            "trajectory_generator", "arm_periods:=0", *traj_params, RT, rate=RATE, workdir=work
-        ),
+        node_argv("trajectory_generator", *traj_params, RT, rate=RATE, workdir=work),
     )
     sup.start(
         "stage_simulator", node_argv("stage_simulator", *stage_params, RT, rate=RATE, workdir=work)
@@ -140,27 +136,20 @@ def test_controller_sigkill_safe_stop_and_bumpless_restart(
     assert sup["stage_simulator"].alive() and sup["trajectory_generator"].alive()
     assert _end(probe.states[n_kill]) < TARGET, "killed too late: the move was over"
 
-    # the stage's own quick stop within 3 control periods of the last command (communication
-    # loss): the command echoes the stamp of the state it answers; the stage applies it over the
-    # next period and may play its horizon while its watchdog runs (3 periods), then brakes on
-    # its own measurement and holds where the outage began. Two samples of slack: commands in
-    # flight at the kill may reach the stage and not the probe (a killed writer resends nothing).
+    # zero input within 3 control periods of the last command: the command echoes the stamp
+    # of the state it answers; the stage applies it over the next period, may hold it while its
+    # watchdog runs (3 periods), then applies zero. Two samples of slack: commands in flight
+    # at the kill may reach the stage and not the probe (a killed writer resends nothing).
     index = {st[0]: i for i, st in enumerate(probe.states)}
     answered = [index[s] for _d, s, _t in probe.commands if s in index]
     assert answered, "the probe saw no command of the controller"
     n_last = max(answered)
-    sent = {tuple(d[2 * j : 2 * j + 2]) for d, _s, _t in probe.commands for j in range(len(d) // 2)}
-    own = probe.efforts[n_last + 6 :]
-    assert len(own) > 50, "no states after the kill"
-    assert not any(e in sent for e in own), [e for e in own if e in sent][:5]
-    # braked to rest and held: the coarse stage (moving at the kill) stops within the braking
-    # time of the quick stop (coarse_kd = 20 s/m: ~5 ms time constant) and stays; the end point
-    # stays put over the rest of the second
-    tail = probe.states[n_last + 200 :]
-    assert len(tail) > 50, len(probe.states) - n_last
-    assert all(abs(st[2][0]) < 1e-4 for st in tail), max(abs(st[2][0]) for st in tail)
-    ends = [_end(st) for st in tail]
-    assert max(ends) - min(ends) < 1e-6, (min(ends), max(ends))
+    zero_at = next(
+        i for i in range(n_last + 1, len(probe.efforts)) if probe.efforts[i] == (0.0, 0.0)
+    )
+    assert zero_at - n_last <= 6, (n_last, zero_at, probe.efforts[n_last : zero_at + 1])
+    moving = [(i, e) for i, e in enumerate(probe.efforts[zero_at:], zero_at) if e != (0.0, 0.0)]
+    assert not moving, f"the stage did not stay stopped: {moving[:5]}"
     probe.spin_until(
         lambda: int(probe.diag_values("/stage_simulator").get("watchdog_trips", "0")) >= 1,
         5.0,

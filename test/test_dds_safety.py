@@ -108,7 +108,8 @@ def test_hostile_goals_refused_before_planning(env: tuple[Supervisor, Probe, Pat
     # before planning in either mode), and the valid goal at the end is then reached whatever
     # this machine's wall-clock timing (its vCPUs stall for 2-12 ms several times a second,
     # BENCHMARKS.md "Machine floor": a realtime loop here may rightly trip on its loop health)
-    _start(sup, work, mode="lockstep")
+    # paced at wall-clock speed and endless, so the nodes are there for the parameter call
+    _start(sup, work, mode="lockstep", stage=("real_time_factor:=1.0", "duration_s:=0.0"))
     goal = _running(probe)
     from std_msgs.msg import Float64
 
@@ -179,7 +180,10 @@ def test_plant_that_cannot_follow_trips_the_following_error(
     env: tuple[Supervisor, Probe, Path],
 ) -> None:
     sup, probe, work = env
-    coarse_window = 0.8 * STROKE
+    # half the stroke: the fine stage, which follows the coarse error, keeps a quarter of its
+    # stroke for the overshoot of a late tick before the trip (0.8 x left too little: seen at
+    # its stop once on a machine whose vCPUs stall)
+    coarse_window = 0.5 * STROKE
     _start(
         sup,
         work,
@@ -198,7 +202,7 @@ def test_plant_that_cannot_follow_trips_the_following_error(
     sup.check()
     reason = _diag(probe, "/pcsmc_controller", "estop")
     assert "coarse following error |r - y1|" in reason, reason
-    assert "following_error.coarse_m = 0.0004 m" in reason, reason
+    assert "following_error.coarse_m = 0.00025 m" in reason, reason
     assert _level(probe, "/pcsmc_controller") == 2
     # the quick stop: the coarse stage braked to rest, the fine stage never reached its stop and
     # is held at neutral, nothing beyond the travel

@@ -5,7 +5,6 @@ the test (no sleeping): the late tick is deterministic."""
 
 from __future__ import annotations
 
-import itertools
 from collections.abc import Iterator
 from typing import Any
 
@@ -132,28 +131,22 @@ def test_late_answer_applies_the_previous_commands_next_pair(
         node._on_tick()  # the answer to sample 1 is late: period 1 gets command 0's pair 1
         assert writes == [(0.1, 0.0), (0.2, 0.0)]
         assert node.misses == 1
-        # a controller that stops answering: after watchdog_periods published samples the
-        # stage's quick stop (communication loss) brakes the drift the pairs left: against the
-        # motion, shrinking as the stage comes to rest, the fine stage held at neutral
+        # a controller that stops answering: zero after watchdog_periods published samples
         for _ in range(20):
             fake.advance(PERIOD_NS)
             node._on_tick()
+        assert writes[-1] == (0.0, 0.0)
         assert (0.3, 0.0) in writes  # the horizon's last pair held until then
-        n_hold = max(i for i, w in enumerate(writes) if w == (0.3, 0.0))
-        braking = writes[n_hold + 1 :]
-        assert braking, writes
-        assert all(u1 < 0.0 and u2 == 0.0 for u1, u2 in braking), braking
-        assert all(abs(b[0]) < abs(a[0]) for a, b in itertools.pairwise(braking)), braking
     finally:
         node.destroy_node()
 
 
-def test_a_tick_far_past_the_horizon_brakes_after_watchdog_periods(
+def test_a_tick_far_past_the_horizon_zeroes_after_watchdog_periods(
     ctx: object, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """A stall of 20 periods (the stage process descheduled): the horizon's pairs, the last pair
-    for watchdog_periods (3) more periods, then the stage's own quick stop (braking against the
-    motion the pairs gave, the fine stage at neutral) - never the last pair for all 20."""
+    for watchdog_periods (3) more periods, then zero (the command is overdue, as the watchdog
+    says between ticks) - never the last pair held open loop for all 20."""
     node, fake, writes = _stage(ctx, monkeypatch)
     try:
         node._on_tick()
@@ -166,8 +159,7 @@ def test_a_tick_far_past_the_horizon_brakes_after_watchdog_periods(
         assert len(writes) == 20
         wd = node.cfg.safety.watchdog_periods
         assert writes[: 3 + wd] == [(0.5, 0.0)] * (3 + wd)  # planned, then held wd periods
-        braking = writes[3 + wd :]
-        assert all(u1 < 0.0 and u2 == 0.0 for u1, u2 in braking), braking
+        assert writes[3 + wd :] == [(0.0, 0.0)] * (20 - 3 - wd)
         assert node.overruns == 19
         assert node.estop.active is False  # an outage, not a latched trip: commands take over
         node._on_command(_command([0.1, 0.0], node._pub_stamp))

@@ -27,10 +27,10 @@ tick integrates the last period with the newest valid command (ZOH over the peri
 lockstep), then publishes the new state stamped with the wall clock (``time.time_ns()``). A tick
 at which no command answered the previous state is a deadline miss (the newest command is kept);
 state -> command latency is measured per command (the command echoes the state stamp). More
-than ``watchdog_periods`` periods without a valid command apply the quick stop of ``limits.stop``
-(braked and held where the outage began; a late tick passing the horizon's last pair by more than
-``watchdog_periods`` brakes from there, computed every simulated period from the drive's own
-state, as a drive's communication-loss reaction on its own clock). Hardware drivers
+than ``watchdog_periods`` periods without a valid command hold zero input (also within a late
+tick, from the period that passes the horizon's last pair by more than ``watchdog_periods``: never
+that pair held open loop). A latched safe stop applies the quick stop of ``limits.stop``, computed
+every simulated period from the drive's own state. Hardware drivers
 (``simulated = False``) get each valid command written at once and are read at each tick.
 
 ``wait_for_move_start`` (the launcher sets it): the trajectory generator's ``move_start`` event
@@ -670,27 +670,24 @@ class StageSimulator(LifecycleNode):
                 # (no controller at all is an outage the watchdog handles)
                 self._loop_health(n - 1 + int(missed and not outage), n)
                 stop = self.estop.active  # latched (maybe just now): the safe-stop input
-                if outage and not self._in_outage and not stop:
-                    self._hold_here(self._sample)  # no commands: the quick stop holds it here
-                # a latched quick stop or an outage brakes on the drive's own clock: every
-                # period from the simulated drive's own sample (not the tick's, n periods old)
-                brake = (stop and self._stopping) or (outage and not stop)
+                # a latched quick stop brakes on the drive's own clock: every period from the
+                # simulated drive's own sample (not the tick's, n periods old)
+                brake = stop and self._stopping
                 sched = self._sched
                 wd_n = self.cfg.safety.watchdog_periods
                 for j in range(n):
                     past = sched.past_horizon(self._rt_k + j) if n > 1 else None
-                    if not (brake or stop) and past is not None and past > wd_n:
+                    if not (outage or stop) and past is not None and past > wd_n:
                         # a long tick: more than watchdog_periods past the horizon's last pair
-                        # the drive stops itself (its communication-loss reaction, on its own
-                        # clock), rather than holding that pair open loop
-                        brake = outage = True
-                        self._hold_here(drv.read())
+                        # the command is overdue (as the watchdog says between ticks): zero,
+                        # never that pair held open loop
+                        outage = True
                     if brake:
                         s = drv.read()
                         u1, u2 = self._brake(s, self._brake_prev)
                         self._brake_prev = (s.stamp_ns, s.positions[0], s.positions[1])
-                    elif stop:
-                        u1, u2 = 0.0, 0.0  # ~/emergency_stop: output off
+                    elif stop or outage:
+                        u1, u2 = 0.0, 0.0  # ~/emergency_stop (output off) or no command
                     else:
                         u1, u2 = sched.input_for(self._rt_k + j)
                         if u2 != 0.0 and self._stroke is not None:
@@ -698,7 +695,6 @@ class StageSimulator(LifecycleNode):
                     drv.write(u1, u2)
                     drv.advance(pns)
                 self._rt_k += n
-                self._in_outage = outage
         else:
             if self._pub_stamp >= 0:
                 self._loop_health(int(missed and not expired), 1)
@@ -844,9 +840,8 @@ class StageSimulator(LifecycleNode):
             self._prev_meas: tuple[int, float, float] | None = None
             self._prev_meas_old: tuple[int, float, float] | None = None
             self._stopping = False  # the safe stop in progress is a quick stop (module doc)
-            # coarse position [m] the quick stop holds (where the stop or outage began)
+            # coarse position [m] the quick stop holds (where the stop began)
             self._hold_y1: float | None = None
-            self._in_outage = False
             # the simulated drive's previous sample while braking (its own stamp axis)
             self._brake_prev: tuple[int, float, float] | None = None
 
