@@ -56,11 +56,12 @@ def test_loop_that_cannot_arm_holds_the_stage_at_rest(tmp_path: Path) -> None:
     trip = _stage_trip(out / "bag")
     if trip is None:
         # held at rest: the perturbation set's disturbances still act (transients of a few tens
-        # of um at 1 kHz gains), but the stage never heads for the target: every excursion is
-        # below 1 % of the move, and the hold settles back onto the start (encoder counts,
-        # friction)
+        # of um at 1 kHz gains, also from the machine's late ticks at any time), but the stage
+        # never heads for the target: every excursion is below 1 % of the move, and the hold
+        # stays centred on the start (the median of the last 200 samples: no drift; one late
+        # tick near the end left a 20 um transient in a CI run)
         assert np.max(dev) < 0.01 * abs(target - start), np.max(dev)
-        assert np.max(dev[-200:]) < 5e-6, np.max(dev[-200:])
+        assert np.median(dev[-200:]) < 5e-6, np.median(dev[-200:])
         return
     # a loaded machine may break the loop while it waits (loop health): the stage's quick stop
     # then holds the coarse stage where the stop began and the fine stage at neutral against the
