@@ -102,7 +102,10 @@ def test_third_party_driver_runs_the_loop(
         probe.spin_for(0.3)
     log = sup["stage_simulator"].log_tail(40)
     assert "driver 'acme'" in log, log
-    assert len(probe.states) >= 190, len(probe.states)
+    # the loop ran to its end: the probe (a normal-priority listener) may drop samples when the
+    # machine stalls it (173 of 200 seen once), so the stamp of the last one is what counts
+    assert len(probe.states) >= 50, len(probe.states)
+    assert probe.states[-1][0] >= 190 * 1_000_000, probe.states[-1][0]
     last = probe.states[-1]
     assert (len(last[2]) == 0) == position_only  # velocities as the driver reports them
     assert abs(last[1][0] + last[1][1] - TARGET) < 2e-5, last

@@ -124,6 +124,10 @@ def test_live_view_serves_the_loop_to_an_independent_client(tmp_path: Path) -> N
             "--compose",
             "--duration",
             "6",
+            # no arming: the view is under test, not the loop's timing (a machine that cannot
+            # give 200 clean 1 kHz periods in a row would hold the move to the --timeout)
+            "--arm-periods",
+            "0",
             "--live",
             "0",
             "--json",
