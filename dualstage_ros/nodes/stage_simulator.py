@@ -869,10 +869,9 @@ class StageSimulator(LifecycleNode):
             hold_error_m=err if err is not None and math.isfinite(err) else None,
         )  # fmt: skip
 
-    def _hold_here(self, sample: StageSample | None) -> None:
-        """Hold the coarse stage where ``sample`` has it (the start of a stop or an outage)."""
-        y1 = sample.positions[0] if sample is not None else math.nan
-        self._hold_y1 = y1 if math.isfinite(y1) else None
+    def _hold_at(self, y1: float | None) -> None:
+        """The quick stop holds the coarse stage at ``y1`` [m] (None or NaN: velocity only)."""
+        self._hold_y1 = y1 if y1 is not None and math.isfinite(y1) else None
         self._brake_prev = None
 
     def _safe_stop(self, kind: str, reason: str) -> None:
@@ -889,7 +888,9 @@ class StageSimulator(LifecycleNode):
             self._stopping = kind != "loop_health" or drv is None or drv.simulated
             # a travel or speed trip distrusts the measured position (a drifting encoder): the
             # brake acts on the velocity only; a broken loop's position is good: held there
-            self._hold_here(self._sample if drv is not None and kind != "travel" else None)
+            self._hold_at(
+                self._sample.positions[0] if drv is not None and kind != "travel" else None
+            )
             self.trips[kind] = self.trips.get(kind, 0) + 1
             self.get_logger().error(f"SAFE STOP ({kind}): {reason}; latched until ~/reset")
 
