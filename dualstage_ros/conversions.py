@@ -21,6 +21,10 @@ pair (``H = 1``). The stage applies the pairs by the rule of ``core.timing``.
 ``~/run_summary`` (diagnostic_msgs/DiagnosticStatus) of the stage: its end-of-run statistics, one
 ``KeyValue`` per figure, the value as ``repr(float)`` (round-trips exactly; ``nan``/``inf``
 allowed).
+
+``safe_stop`` (diagnostic_msgs/DiagnosticStatus), published by each node that latches a safe stop
+on every change of its latch: ``name`` the node's fully qualified name, level ERROR with the
+reason in ``message`` while latched, level OK with an empty ``message`` when released.
 """
 
 from __future__ import annotations
@@ -385,3 +389,22 @@ def run_summary_values(msg: DiagnosticStatus) -> dict[str, float]:
         except ValueError:
             continue
     return out
+
+
+def make_safe_stop(node: str, reason: str) -> DiagnosticStatus:
+    """A node's safe-stop state: ``reason`` non-empty = latched (ERROR), ``""`` = released (OK)."""
+    st = DiagnosticStatus()
+    st.level = DiagnosticStatus.ERROR if reason else DiagnosticStatus.OK
+    st.name = node
+    st.message = reason
+    return st
+
+
+def safe_stop_from_msg(msg: DiagnosticStatus) -> tuple[str, str]:
+    """``(node, reason)`` of a ``safe_stop`` message; the reason is ``""`` unless the level is
+    ERROR (a latched stop without a message reads as ``"safe stop"``)."""
+    level = msg.level
+    lvl = int.from_bytes(level, "little") if isinstance(level, bytes) else int(level)
+    if lvl < int.from_bytes(DiagnosticStatus.ERROR, "little"):
+        return str(msg.name), ""
+    return str(msg.name), str(msg.message) or "safe stop"

@@ -124,7 +124,9 @@ class ParameterGuard(Generic[T]):
     ``build(values)`` gets ``{name: value}`` for every spec and returns the node's configuration
     object, raising a :class:`DualStageError` (message naming the parameter and the range) if the
     values are not acceptable. ``read_only`` names parameters fixed after start-up.
-    ``on_change(config, changed_names)`` is called after an accepted run-time change.
+    ``on_change(config, changed_names)`` is called after an accepted run-time change;
+    ``veto(changed_names)`` (optional) may refuse a valid change for the node's state now (the
+    reason returned, e.g. a new plan while a safe stop is latched; None accepts).
     """
 
     def __init__(
@@ -135,11 +137,13 @@ class ParameterGuard(Generic[T]):
         *,
         read_only: tuple[str, ...] = (),
         on_change: Callable[[T, tuple[str, ...]], None] | None = None,
+        veto: Callable[[tuple[str, ...]], str | None] | None = None,
     ) -> None:
         self.node = node
         self.specs = dict(specs)
         self._build = build
         self._on_change = on_change
+        self._veto = veto
         overrides = _overrides(node)
         values: dict[str, Any] = {}
         for name, spec in self.specs.items():
@@ -211,6 +215,9 @@ class ParameterGuard(Generic[T]):
             config, candidate = self.check_candidate(changes)
         except DualStageError as exc:
             return SetParametersResult(successful=False, reason=str(exc))
+        why = self._veto(tuple(changes)) if self._veto is not None else None
+        if why is not None:
+            return SetParametersResult(successful=False, reason=why)
         self._pending = (config, tuple(changes))
         self._candidate = candidate
         return SetParametersResult(successful=True)

@@ -12,6 +12,8 @@ lockstep runs (test/test_dds_run.py). ``goal`` and ``/diagnostics`` are low-rate
 still receives it.
 ``~/run_summary`` (the stage's end-of-run statistics) is reliable and transient-local, depth 1:
 a reader that joins after the run still gets it while the stage is up.
+``safe_stop`` (each node's latched safe stop, on every change) is reliable and transient-local,
+depth 1 per writer: a trajectory node that starts (or restarts) after a trip still sees it.
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ __all__ = [
     "MOVE_START",
     "REFERENCE",
     "RUN_SUMMARY",
+    "SAFE_STOP",
     "control_stream",
 ]
 
@@ -56,6 +59,12 @@ MOVE_START = QoSProfile(
     durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )
 RUN_SUMMARY = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+SAFE_STOP = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
     depth=1,
     reliability=ReliabilityPolicy.RELIABLE,

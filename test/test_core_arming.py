@@ -12,6 +12,7 @@ from dualstage_ros.core.arming import (
     parse_subscriber_list,
 )
 from dualstage_ros.core.errors import ConfigurationError
+from dualstage_ros.core.safety import SafeStopChange, SafeStops
 
 T = 1_000_000  # 1 kHz
 S0 = 1_700_000_000_000_000_000
@@ -156,3 +157,28 @@ def test_start_stamp_is_ahead_of_now_when_the_states_lag() -> None:
     # at or after now, on the same grid
     assert mon.start_stamp_ns(now_ns=S0 + 200 * T + 1) == S0 + 203 * T
     assert mon.start_stamp_ns(now_ns=S0 - 5) == S0 + 2 * T
+
+
+def test_start_gate_holds_while_a_safe_stop_is_latched() -> None:
+    gate = StartGate(arm=False)
+    stops = SafeStops()
+    assert stops.update("/stage_simulator", "emergency_stop service") is SafeStopChange.LATCHED
+    why = gate.waiting_for({}, armed=True, safe_stops=stops.summary())
+    assert why == ["the safe stop to be reset (/stage_simulator: emergency_stop service)"]
+    assert not gate.try_open({}, armed=True, safe_stops=stops.summary())
+    assert stops.update("/stage_simulator", "") is SafeStopChange.ALL_RELEASED
+    assert gate.try_open({}, armed=True, safe_stops=stops.summary())
+
+
+def test_safe_stops_track_each_source_until_all_are_released() -> None:
+    stops = SafeStops()
+    assert not stops.active and stops.summary() == ""
+    assert stops.update("/a", "") is SafeStopChange.UNCHANGED  # released, never latched
+    assert stops.update("/b", "following error 2 mm") is SafeStopChange.LATCHED
+    assert stops.update("/b", "following error 3 mm") is SafeStopChange.UNCHANGED
+    assert stops.update("/a", "travel") is SafeStopChange.LATCHED
+    assert stops.latched == {"/a": "travel", "/b": "following error 3 mm"}
+    assert stops.summary() == "/a: travel; /b: following error 3 mm"
+    assert stops.update("/a", "") is SafeStopChange.RELEASED and stops.active
+    assert stops.update("/b", "") is SafeStopChange.ALL_RELEASED and not stops.active
+    assert stops.latches_seen == 2

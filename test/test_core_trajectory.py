@@ -20,6 +20,7 @@ from dualstage_ros.core.model import DualStageModel, StageModel
 from dualstage_ros.core.trajectory import (
     BangBangSegment,
     ReferenceGenerator,
+    RefSample,
     ReplanResult,
     TrajectoryConfig,
     final_time,
@@ -765,3 +766,20 @@ def test_period_average_feedforward_in_simulate_at_1khz(monkeypatch: pytest.Monk
     assert e_inst > 15e-6 and s_inst > 0.08  # the problem is there without the average
     assert e_avg < 0.25 * e_inst and e_avg < 6e-6
     assert s_avg <= 0.2 * s_inst and s_avg < 0.01
+
+
+def test_restart_from_with_hold_stops_at_the_measured_position() -> None:
+    """After a safe stop the reference holds the measured end point: a reset never starts a
+    motion. From a measured speed the hold brakes time-optimally and returns to the point."""
+    gen = ReferenceGenerator(COARSE, TrajectoryConfig(targets_m=(0.005,)))
+    gen.restart_from(0.002, 0.0, 0.01, hold=True)
+    assert gen.final_target == 0.002
+    assert gen.sample(0.01).position == 0.002
+    assert gen.sample(1.0) == RefSample(0.002, 0.0, 0.0)
+    gen.restart_from(0.003, 0.01, 0.02, hold=True)  # still moving when measured
+    assert gen.final_target == 0.003
+    assert gen.sample(0.02).position == 0.003 and gen.sample(0.02).velocity == 0.01
+    end = gen.sample(gen.end_time + 1e-3)
+    assert_allclose([end.position, end.velocity], [0.003, 0.0], rtol=0.0, atol=1e-12)
+    gen.restart_from(0.004, 0.0, 0.5)  # without hold: on to the final target
+    assert gen.final_target == 0.003

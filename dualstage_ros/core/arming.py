@@ -20,13 +20,16 @@ exchanges, and starts the first move only when
 2. every **external subscriber** asked for is matched (:class:`StartGate`: ``topic[:count]``
    entries, counting the subscribers that are not the loop's own nodes), so a third-party
    recorder (``ros2 bag record``, Foxglove) sees the whole move;
-3. the **start signal** arrived when one is asked for (the node's ``~/start`` service).
+3. the **start signal** arrived when one is asked for (the node's ``~/start`` service);
+4. no node of the loop reports a latched **safe stop** (``safe_stop`` topic,
+   :class:`~.safety.SafeStops`): the stage ignores every command until ``~/reset``, so a move
+   started then would not be executed, and its following error would trip the controller too.
 
 The move then starts on the stage's sample grid: ``t_start = s_last + lead_periods * T``, a
 grid stamp a few periods ahead of the newest state, so every reference sample published ahead
 of time (the trajectory publishes the sample for the next grid time, half a period ahead) is
 already on the move's time axis. In lockstep the loop is on time by construction: only
-conditions 2 and 3 apply, and the gate holds the stage's step 0 (the stage waits for the
+conditions 2 to 4 apply, and the gate holds the stage's step 0 (the stage waits for the
 ``move_start`` event; its origin is sim time 0).
 """
 
@@ -231,12 +234,17 @@ class StartGate:
         self.signalled = True
         return True
 
-    def waiting_for(self, external: Mapping[str, int], armed: bool) -> list[str]:
+    def waiting_for(
+        self, external: Mapping[str, int], armed: bool, safe_stops: str = ""
+    ) -> list[str]:
         """What still holds the move (empty: it may start). ``external``: topic -> number of
-        external subscribers matched now."""
+        external subscribers matched now; ``safe_stops``: the latched safe stops of the loop's
+        nodes (:meth:`~.safety.SafeStops.summary`, ``""`` when none)."""
         if self.opened:
             return []
         out: list[str] = []
+        if safe_stops:
+            out.append(f"the safe stop to be reset ({safe_stops})")
         if self.arm and not armed:
             out.append("the loop to arm (clean periods)")
         for topic, need in self.subscribers:
@@ -247,8 +255,8 @@ class StartGate:
             out.append("the start signal (~/start)")
         return out
 
-    def try_open(self, external: Mapping[str, int], armed: bool) -> bool:
+    def try_open(self, external: Mapping[str, int], armed: bool, safe_stops: str = "") -> bool:
         """Open (latched) when nothing holds the move; returns whether it is open."""
-        if not self.opened and not self.waiting_for(external, armed):
+        if not self.opened and not self.waiting_for(external, armed, safe_stops):
             self.opened = True
         return self.opened

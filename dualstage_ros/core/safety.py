@@ -15,6 +15,8 @@ unit-tested without DDS.
 - :class:`EStopLatch` -- an emergency stop that stays active until :meth:`EStopLatch.reset`.
 - :class:`SampleCounter` -- counts samples lost between stamps (best-effort DDS, dropped samples).
 - :func:`clip_into_stop` -- zeroes a fine-stage input that pushes further into its end stop.
+- :class:`SafeStops` -- the latched safe stops of the loop's nodes as each one reports them (the
+  ``safe_stop`` topic): what holds the trajectory's start gate and refuses goals.
 """
 
 from __future__ import annotations
@@ -32,6 +34,8 @@ __all__ = [
     "CommandCheck",
     "EStopLatch",
     "MeasurementCheck",
+    "SafeStopChange",
+    "SafeStops",
     "SafetyConfig",
     "SampleCounter",
     "Watchdog",
@@ -233,6 +237,58 @@ class EStopLatch:
         was = self._reason is not None
         self._reason = None
         return was
+
+
+class SafeStopChange(Enum):
+    """What one report of a node's safe-stop state changed (:meth:`SafeStops.update`)."""
+
+    UNCHANGED = "unchanged"
+    LATCHED = "latched"  # this source latched (the first report of its stop)
+    RELEASED = "released"  # this source released; others may still be latched
+    ALL_RELEASED = "all released"  # this source released and none is latched any more
+
+
+class SafeStops:
+    """The latched safe stops of the loop's nodes, keyed by the reporting node (its name).
+
+    Each node that latches a safe stop (the stage host: travel, speed, loop health, emergency
+    stop; the controller: following error, loop health) reports its state on every change: a
+    reason while latched, ``""`` when released. A consumer (the trajectory node) holds its start
+    gate and refuses goals while :attr:`active`, because a move planned then cannot be executed:
+    the stage ignores every command until ``~/reset``.
+    """
+
+    def __init__(self) -> None:
+        self._latched: dict[str, str] = {}
+        self.latches_seen = 0  # reports that latched a source
+
+    @property
+    def active(self) -> bool:
+        """True while any source reports a latched safe stop."""
+        return bool(self._latched)
+
+    @property
+    def latched(self) -> dict[str, str]:
+        """Source -> reason of every latched stop (a copy)."""
+        return dict(self._latched)
+
+    def update(self, source: str, reason: str) -> SafeStopChange:
+        """Apply one report of ``source``: ``reason`` non-empty = latched, ``""`` = released."""
+        was = source in self._latched
+        if reason:
+            self._latched[source] = reason
+            if was:
+                return SafeStopChange.UNCHANGED
+            self.latches_seen += 1
+            return SafeStopChange.LATCHED
+        if not was:
+            return SafeStopChange.UNCHANGED
+        del self._latched[source]
+        return SafeStopChange.RELEASED if self._latched else SafeStopChange.ALL_RELEASED
+
+    def summary(self) -> str:
+        """``"<source>: <reason>; ..."`` of the latched stops (``""`` when none)."""
+        return "; ".join(f"{src}: {why}" for src, why in sorted(self._latched.items()))
 
 
 class SampleCounter:

@@ -581,16 +581,21 @@ class ReferenceGenerator:
         self._last_target = target
         return ReplanResult.ACCEPTED
 
-    def restart_from(self, position_m: float, velocity_m_s: float, t: float) -> None:
+    def restart_from(
+        self, position_m: float, velocity_m_s: float, t: float, hold: bool = False
+    ) -> None:
         """Drop the plan and move time-optimally from a measured state at time ``t`` [s] to the
-        current final target (eq 7, any start state). For a bumpless resume after the loop was
-        broken (the stage coasted away from the reference): the reference at ``t`` equals the
-        measured position [m] and velocity [m/s]. Raises :class:`InputError` on non-finite input.
+        current final target (eq 7, any start state); ``hold``: to the measured position instead
+        (the final target becomes it: after a safe stop, a reset must not start a motion). For a
+        bumpless resume after the loop was broken (the stage coasted away from the reference):
+        the reference at ``t`` equals the measured position [m] and velocity [m/s]. Raises
+        :class:`InputError` on non-finite input.
         """
         y0 = _real("position_m", position_m, "m")
         v0 = _real("velocity_m_s", velocity_m_s, "m/s")
         t = _real("t", t, "s")
-        target = self._last_target
+        target = y0 if hold else self._last_target
+        self._last_target = target
         seg = plan_move(self.model, y0, v0, target, t, self.alpha)
         self._tl = _Timeline([seg], [t])
         self._frozen_until = t

@@ -2,8 +2,8 @@
 
 Subscribes (``raw=True``: payloads are never deserialized) to the chosen topics -- by default the
 topic contract (``joint_states``, ``reference``, ``command``, ``controller_state``, ``goal``,
-``move_start`` (transient-local), ``/clock``, ``/diagnostics``; relative names resolve in the
-node's namespace), or every topic with ``all: true`` -- and hands each message to
+``move_start`` and ``safe_stop`` (transient-local), ``/clock``, ``/diagnostics``; relative names
+resolve in the node's namespace), or every topic with ``all: true`` -- and hands each message to
 :class:`dualstage_ros.bag.BagWriter` with
 
 - log time = receive time on this node's clock (``/clock`` sim time with ``use_sim_time``),
@@ -55,10 +55,11 @@ CONTRACT_TYPES: dict[str, str] = {
     "move_start": "std_msgs/msg/Float64MultiArray",
     "/clock": "rosgraph_msgs/msg/Clock",
     "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
+    "safe_stop": "diagnostic_msgs/msg/DiagnosticStatus",
 }
 #: contract topics published transient-local (one event per run): subscribed transient-local
 #: even before their publisher exists, so a message published earlier still reaches the bag
-LATCHED_TOPICS = frozenset({"move_start"})
+LATCHED_TOPICS = frozenset({"move_start", "safe_stop"})
 
 _SPECS = {
     s.name: s

@@ -38,6 +38,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
@@ -51,6 +52,7 @@ from ..conversions import (
     joint_states_to_sample,
     make_command,
     make_internals,
+    make_safe_stop,
     reference_from_msg,
 )
 from ..core.controller import (
@@ -248,7 +250,13 @@ class PCSMCControllerNode(Node):
         self._prev_sample: Any = None
         self._hold_y1: float | None = None
         self.create_service(Trigger, "~/reset", self._on_reset)
+        self._pub_safe = self.create_publisher(DiagnosticStatus, "safe_stop", qos.SAFE_STOP)
+        self._report_safe_stop()
         self._diag = DiagnosticsPublisher(self, self._collect_diagnostics)
+
+    def _report_safe_stop(self) -> None:
+        """Publish the latch's state on ``safe_stop`` (the reason, ``""`` when released)."""
+        self._pub_safe.publish(make_safe_stop(self.get_fully_qualified_name(), self.trip_reason))
 
     # -- helpers ------------------------------------------------------------------------------
     def _send_cmd(self) -> None:
@@ -411,6 +419,7 @@ class PCSMCControllerNode(Node):
         self._send_cmd()
         self._last_u = (0.0, 0.0)
         self.get_logger().error(f"SAFE STOP ({kind}): {reason}; zero command until ~/reset")
+        self._report_safe_stop()
 
     def _on_reset(self, request: Any, response: Any) -> Any:
         """``~/reset``: release a following-error / loop-health stop once its cause is gone."""
@@ -430,6 +439,7 @@ class PCSMCControllerNode(Node):
             return response
         self.get_logger().warning(f"safe stop released by ~/reset ({self.trip_reason})")
         self.trip_reason = ""
+        self._report_safe_stop()
         response.success = True
         response.message = "safe stop released"
         return response

@@ -71,6 +71,7 @@ from ..conversions import (
     make_clock,
     make_joint_states,
     make_run_summary,
+    make_safe_stop,
     move_start_from_msg,
 )
 from ..core.errors import ConfigurationError, DualStageError
@@ -301,6 +302,10 @@ class StageSimulator(LifecycleNode):
         self.estop = EStopLatch()
         self.create_service(Trigger, "~/emergency_stop", self._on_emergency_stop)
         self.create_service(Trigger, "~/reset", self._on_estop_reset)
+        # the latch's state on every change (transient-local): the trajectory's start gate and
+        # goals wait for a reset (core.safety.SafeStops)
+        self._pub_safe = self.create_publisher(DiagnosticStatus, "safe_stop", qos.SAFE_STOP)
+        self._report_safe_stop()
         # end-of-run statistics (summary()), published once when the run is done
         self._pub_summary = self.create_publisher(
             DiagnosticStatus, "~/run_summary", qos.RUN_SUMMARY
@@ -893,6 +898,11 @@ class StageSimulator(LifecycleNode):
             )
             self.trips[kind] = self.trips.get(kind, 0) + 1
             self.get_logger().error(f"SAFE STOP ({kind}): {reason}; latched until ~/reset")
+            self._report_safe_stop()
+
+    def _report_safe_stop(self) -> None:
+        """Publish the latch's state on ``safe_stop`` (the reason, ``""`` when released)."""
+        self._pub_safe.publish(make_safe_stop(self.get_fully_qualified_name(), self.estop.reason))
 
     def _travel_trip(self, y1: float, y2: float) -> None:
         res, which, value = self.travel.check_position(y1, y2)
@@ -921,6 +931,7 @@ class StageSimulator(LifecycleNode):
             self.driver.stop()
         if new:
             self.get_logger().error("EMERGENCY STOP: output zeroed, latched until ~/reset")
+            self._report_safe_stop()
             response.message = "emergency stop latched: output zeroed"
         else:
             response.message = f"emergency stop already latched ({self.estop.reason})"
@@ -941,6 +952,7 @@ class StageSimulator(LifecycleNode):
         self._hold_y1 = None
         if was:
             self.get_logger().warning("emergency stop released by ~/reset")
+            self._report_safe_stop()
         response.success = True
         response.message = "emergency stop released" if was else "emergency stop was not latched"
         return response

@@ -21,7 +21,8 @@ Start gate (``core.arming``, docs/nodes.md "Arm before moving"): the first move 
   stage stays at rest until the loop arms; ``start`` moves anyway (``armed = 0`` in the event);
 - ``start_when_subscribed`` (``"topic[:count], ..."``): that many subscribers other than the
   loop's own nodes are matched on each topic (a ``ros2 bag record``, Foxglove);
-- ``wait_for_start``: the ``~/start`` service (std_srvs/Trigger) was called.
+- ``wait_for_start``: the ``~/start`` service (std_srvs/Trigger) was called;
+- no node of the loop reports a latched safe stop on ``safe_stop`` (below).
 
 When it opens, the node publishes ``move_start`` (std_msgs/Float64MultiArray, reliable,
 transient-local; ``conversions.make_move_start``: the start stamp, targets, start position,
@@ -30,6 +31,14 @@ clean periods, armed). In lockstep the origin is sim time 0 and the gate holds t
 
 ``goal`` (std_msgs/Float64, metres) re-plans at any time from the reference state at the current
 time (eq 7, ``ReferenceGenerator.set_goal``); non-finite goals are refused and logged.
+
+Safe stops (issue 9; ``safe_stop``, diagnostic_msgs/DiagnosticStatus from the stage host and the
+controller, ``core.safety.SafeStops``): while any is latched the start gate stays closed and every
+goal is refused (counted as ``goals_refused_latched``), because the stage ignores commands until
+``~/reset``. Realtime, after the gate opened: the reference follows the measured state (as in a
+controller outage, below), so the controller sees no following error and is not tripped as well;
+when the last stop is released, the reference holds the measured end point (a reset never starts
+a motion: send a goal). Lockstep: the gate and the goals only.
 
 Start position: ``start_position_m`` (parameter) unless ``start_from_measured`` is true; then the
 generator waits for the first ``joint_states`` and starts at rest at the measured end point
@@ -49,6 +58,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -64,12 +74,14 @@ from ..conversions import (
     joint_states_to_sample,
     make_move_start,
     make_reference,
+    safe_stop_from_msg,
     time_to_ns,
 )
 from ..core.arming import ArmingConfig, ArmingMonitor, StartGate, parse_subscriber_list
 from ..core.errors import DualStageError
 from ..core.limits import LimitsConfig, TravelLimits, move_peaks, reference_limits
 from ..core.model import DualStageModel
+from ..core.safety import SafeStopChange, SafeStops
 from ..core.simulate import period_ns
 from ..core.spec import from_flat
 from ..core.trajectory import ReferenceGenerator, RefSample, ReplanResult, TrajectoryConfig
@@ -90,6 +102,10 @@ __all__ = ["TrajectoryGenerator", "TrajectoryNodeConfig", "main"]
 NODE_NAME = "trajectory_generator"
 #: the loop's own nodes: not counted as external subscribers by ``start_when_subscribed``
 LOOP_NODES = frozenset({"trajectory_generator", "pcsmc_controller", "stage_simulator"})
+
+
+#: parameters that change the plan (refused while a safe stop is latched)
+_PLAN_PARAMS = frozenset(prefixed_specs(TrajectoryConfig))
 
 
 @dataclass(frozen=True)
@@ -251,6 +267,7 @@ class TrajectoryGenerator(Node):
                 "start_lead_periods",
             ),
             on_change=self._on_params,
+            veto=self._veto_params,
         )
         cfg = self.params.config
         self.cfg = cfg
@@ -267,6 +284,7 @@ class TrajectoryGenerator(Node):
         self.goals_accepted = 0
         self.goals_refused = 0
         self.goals_refused_travel = 0  # issue 9: outside the travel limits
+        self.goals_refused_latched = 0  # issue 9: a safe stop of the loop is latched
         self._pub = self.create_publisher(JointState, "reference", qos.REFERENCE)
         self._readers_ok = False
         self.create_subscription(Float64, "goal", self._on_goal, qos.GOAL)
@@ -290,6 +308,11 @@ class TrajectoryGenerator(Node):
         self.outages = 0
         self._meas: Any = None
         self._outage_sub: Any = None
+        # safe stops of the loop's nodes (module doc): gate, goals, follow the measured state
+        self._stops = SafeStops()
+        self._latch_follow = False  # realtime: following the measured state for a latch
+        self._hold_on_resume = False  # a latch was seen: the next resume holds, not moves
+        self.create_subscription(DiagnosticStatus, "safe_stop", self._on_safe_stop, qos.SAFE_STOP)
         if not self.lockstep:
             self.create_subscription(
                 Float64MultiArray,
@@ -365,10 +388,11 @@ class TrajectoryGenerator(Node):
         if arm is not None and arm.last_stamp_ns < 0:
             armed = False  # no state yet: no grid to start on
         external = self.external_subscribers() if self.cfg.start_when_subscribed else {}
-        if not self._gate.try_open(external, armed):
+        stops = self._stops.summary()
+        if not self._gate.try_open(external, armed, stops):
             if mono - self._gate_log_mono > 2_000_000_000:
                 self._gate_log_mono = mono
-                why = "; ".join(self._gate.waiting_for(external, armed))
+                why = "; ".join(self._gate.waiting_for(external, armed, stops))
                 self.get_logger().info(f"first move held: waiting for {why}")
             return
         self._open_gate()
@@ -510,7 +534,7 @@ class TrajectoryGenerator(Node):
             self._enter_outage()
         # follow the stage (module doc); before the first move the reference keeps the start
         # position: the loop holds the stage there while it arms
-        if self.outage and self._meas is not None and self._gate.opened:
+        if (self.outage or self._latch_follow) and self._meas is not None and self._gate.opened:
             m = self._meas
             vel = m.velocities
             ref = RefSample(
@@ -591,6 +615,14 @@ class TrajectoryGenerator(Node):
                 f"goal {target} m refused: no measured start position yet (start_from_measured)"
             )
             return
+        if self._stops.active:
+            self.goals_refused += 1
+            self.goals_refused_latched += 1
+            self.get_logger().warning(
+                f"goal {target:.9g} m refused: safe stop latched ({self._stops.summary()}); "
+                "reset it first (~/reset of that node)"
+            )
+            return
         t = self.now_s()
         result = self.gen.set_goal(target, t)
         if result.ok:
@@ -619,14 +651,62 @@ class TrajectoryGenerator(Node):
         if self.outage and self._meas is not None:
             self._leave_outage()
 
-    def _enter_outage(self) -> None:
-        self.outage = True
-        self.outages += 1
-        self._meas = None
-        if self._outage_sub is None:
+    def _follow_measured(self, on: bool) -> None:
+        """Subscribe to (or drop) the measured state the reference follows (outage, latch)."""
+        if on and self._outage_sub is None:
+            self._meas = None
             self._outage_sub = self.create_subscription(
                 JointState, "joint_states", self._on_state_outage, qos.JOINT_STATES
             )
+        elif not on and self._outage_sub is not None and not (self.outage or self._latch_follow):
+            self.destroy_subscription(self._outage_sub)
+            self._outage_sub = None
+
+    def _on_safe_stop(self, msg: DiagnosticStatus) -> None:
+        """A node's safe-stop state (module doc): hold the gate and the goals while latched;
+        realtime, follow the measured state, and hold it when the last stop is released."""
+        source, reason = safe_stop_from_msg(msg)
+        change = self._stops.update(source, reason)
+        log = self.get_logger()
+        if change is SafeStopChange.LATCHED:
+            self._hold_on_resume = True
+            log.warning(
+                f"safe stop latched by {source} ({reason}): goals refused"
+                + ("" if self.lockstep else ", the reference follows the measured state")
+                + " until it is reset"
+            )
+            if not self.lockstep and self._gate.opened and not self._latch_follow:
+                self._latch_follow = True
+                self._follow_measured(True)
+        elif change is SafeStopChange.RELEASED:
+            log.info(f"safe stop of {source} released; still latched: {self._stops.summary()}")
+        elif change is SafeStopChange.ALL_RELEASED:
+            if self._latch_follow:
+                self._latch_follow = False
+                m = self._meas
+                if not self.outage and m is not None and self.gen is not None:
+                    self._hold_measured(m)
+                self._follow_measured(False)
+            if not self.outage:  # else the resume of the controller holds (_leave_outage)
+                self._hold_on_resume = False
+            log.info(f"safe stop of {source} released: goals accepted again")
+
+    def _hold_measured(self, m: Any) -> None:
+        """Re-plan to hold the measured end point of sample ``m`` (after a safe stop)."""
+        gen = self.gen
+        assert gen is not None
+        y = m.positions[0] + m.positions[1]
+        v = 0.0 if m.velocities is None else m.velocities[0] + m.velocities[1]
+        gen.restart_from(y, v, self.now_s(), hold=True)
+        self._hold_on_resume = False
+        self.get_logger().info(
+            f"after the safe stop: holding the measured end point {y:.9g} m (send a goal to move)"
+        )
+
+    def _enter_outage(self) -> None:
+        self.outage = True
+        self.outages += 1
+        self._follow_measured(True)
         self.get_logger().warning(
             f"no controller step for {self.cfg.outage_periods} periods: the loop is broken; the "
             "reference follows the measured state until commands resume"
@@ -643,10 +723,10 @@ class TrajectoryGenerator(Node):
         the first move: the plan is unchanged, rest at the start position)."""
         if not self._gate.opened:
             self.outage = False
-            if self._outage_sub is not None:
-                self.destroy_subscription(self._outage_sub)
-                self._outage_sub = None
+            self._follow_measured(False)
             self.get_logger().info("commands resumed before the first move: still arming")
+            return
+        if self._stops.active:  # the controller answers again, a stop still latched: follow on
             return
         m = self._meas
         y = m.positions[0] + m.positions[1]
@@ -655,13 +735,15 @@ class TrajectoryGenerator(Node):
         if self.gen is None:
             traj = dataclasses.replace(self.cfg.trajectory, start_position_m=y, targets_m=())
             self.gen = self._generator(traj, t)
+        self.outage = False
+        self._latch_follow = False
+        self._follow_measured(False)
+        if self._hold_on_resume:  # the controller was stopped by a safe stop: hold, not move
+            self._hold_measured(m)
+            return
         gen = self.gen
         target = gen.final_target
         gen.restart_from(y, v, t)
-        self.outage = False
-        if self._outage_sub is not None:
-            self.destroy_subscription(self._outage_sub)
-            self._outage_sub = None
         self.get_logger().info(
             f"commands resumed: re-planned from the measured end point {y:.9g} m to {target:.9g} m"
         )
@@ -676,13 +758,16 @@ class TrajectoryGenerator(Node):
                 ["controller not answering: reference follows the measured state"]
                 if self.outage
                 else []
-            ),
+            )
+            + ([f"safe stop latched: {self._stops.summary()}"] if self._stops.active else []),
             extra={
                 "mode": self.cfg.mode,
                 "published": self.published,
                 "goals_accepted": self.goals_accepted,
                 "goals_refused": self.goals_refused,
                 "goals_refused_travel": self.goals_refused_travel,
+                "goals_refused_latched": self.goals_refused_latched,
+                "safe_stops": self._stops.summary(),
                 "travel_min_m": self.cfg.limits.travel.min_m,
                 "travel_max_m": self.cfg.limits.travel.max_m,
                 "final_target_m": self.gen.final_target if self.gen is not None else float("nan"),
@@ -691,6 +776,15 @@ class TrajectoryGenerator(Node):
             },
         )
         return [health_status(self.get_fully_qualified_name(), health)]
+
+    def _veto_params(self, names: tuple[str, ...]) -> str | None:
+        """A new plan (a trajectory parameter) is refused while a safe stop is latched, as a goal
+        is (``_stops`` does not exist yet while the parameters are first declared)."""
+        stops: SafeStops | None = getattr(self, "_stops", None)
+        plan = [n for n in names if n in _PLAN_PARAMS]
+        if stops is None or not stops.active or not plan:
+            return None
+        return f"{', '.join(plan)} refused: safe stop latched ({stops.summary()}); reset it first"
 
     def _on_params(self, cfg: TrajectoryNodeConfig, names: tuple[str, ...]) -> None:
         self.cfg = cfg
