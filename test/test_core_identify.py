@@ -97,6 +97,62 @@ def test_the_fine_pole_interval_says_it_is_not_pinned(fits: dict[int, DualStageF
         assert c_hi - c_lo < 0.2 * _a_eff(TRUE.coarse)  # the coarse pole is
 
 
+# 1 kHz: what the realtime layout holds (core.layouts). The doublets' steps are 6 periods there,
+# so a stop-and-go at an input step (the next doublet of the other sign) would be a reversal pair
+# within a period or two that the positions cannot place: the friction sign wrong there read as
+# damping (fine a 10-17 vs 4.46 1/s, the truth outside the interval in 2 of 3 records). One sign
+# for all the doublets of an experiment removes those stops.
+def _loop_1khz(seed: int) -> LoopModel:
+    return LoopModel(jitter_periods=1, late_tick_probability=0.05, late_tick_periods=3, seed=seed)
+
+
+@pytest.fixture(scope="module")
+def fits_1khz() -> dict[tuple[str, int], DualStageFit]:
+    out = {}
+    for seed in SEEDS:  # both signs of the doublets
+        kw = {"seed": seed, "fine_bandwidth_rad_s": 200.0}  # identify --run's at 1 kHz
+        exc = ExcitationConfig(horizon_periods=1, **kw)  # type: ignore[arg-type]
+        run = simulate_excitation(PLANT, DualStageModel(), exc, 1000.0)
+        out[("lockstep", seed)] = identify_run(run, windows=_windows(exc), max_delay=0)
+        exc = ExcitationConfig(horizon_periods=10, **kw)  # type: ignore[arg-type]
+        run, applied, _plans = simulate_excitation_record(
+            PLANT, DualStageModel(), exc, 1000.0, loop=_loop_1khz(seed)
+        )
+        out[("realtime", seed)] = identify_run(run, windows=_windows(exc), applied=applied)
+    return out
+
+
+def test_at_1khz_the_fine_intervals_contain_the_truth(
+    fits_1khz: dict[tuple[str, int], DualStageFit],
+) -> None:
+    for key, fit in fits_1khz.items():
+        f = fit.fine
+        assert abs(f.b / TRUE.fine.b - 1.0) < 0.05, (key, f.b)
+        truth = {"a": _a_eff(TRUE.fine), "b": TRUE.fine.b, "coulomb": FRICTION["fine"]}
+        for name, value in truth.items():
+            lo, hi = getattr(f, f"{name}_ci95")
+            assert lo <= value <= hi, (key, name, lo, value, hi)
+        lo, hi = f.a_ci95
+        # wide (the pole is not pinned), but not beyond what these records give (measured
+        # widths 2.6-21 1/s): an interval that holds the truth only by being wider fails here
+        assert hi - lo < 5.0 * _a_eff(TRUE.fine), (key, lo, hi)
+        assert abs(f.coulomb / FRICTION["fine"] - 1.0) < 0.15, (key, f.coulomb)
+        c = fit.coarse
+        assert abs(c.b / TRUE.coarse.b - 1.0) < 0.05 and abs(c.a / TRUE.coarse.a - 1.0) < 0.15
+        assert c.a_ci95[0] <= _a_eff(TRUE.coarse) <= c.a_ci95[1], key
+
+
+def test_the_fine_input_never_flips_where_the_stage_is_at_rest() -> None:
+    for rate in (RATE, 1000.0):
+        for seed in SEEDS:
+            exc = StageExcitation(DualStageModel(), ExcitationConfig(seed=seed), 1.0 / rate)
+            ff, vff = np.array(exc._ff), np.array(exc._vff)
+            flips = np.flatnonzero(ff[:-1] * ff[1:] < 0.0) + 1
+            assert flips.size > 20
+            # a flip only at a velocity peak (+A -> -A, -A -> +A inside a doublet), never at rest
+            assert np.min(np.abs(vff[flips])) > 0.3 * np.max(np.abs(vff)), (rate, seed)
+
+
 def test_measures_a_one_period_delay() -> None:
     # from the commands alone (a bag without the applied input): the residual's minimum
     fit = _identify(4, delay=1, max_delay=2)

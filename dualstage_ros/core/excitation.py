@@ -16,7 +16,13 @@ Each stage runs a PID law on its own measurement (``j = 1`` coarse, ``2`` fine):
   a closed-loop staircase at ``W_1 = 20 rad/s``; else it holds its start position;
 - fine: in its phase the input is a feedforward ``f_2`` of random **doublets** (``+A`` for
   ``n`` periods, ``-A`` for ``2 n``, ``+A`` for ``n``: a double integrator returns to rest where it
-  started; ``|A|`` in ``[0.5, 1] x fine_input``, random sign, ``n dt`` in ``[0.6, 1] x T`` with
+  started; ``|A|`` in ``[0.5, 1] x fine_input``, one random sign for all the doublets of the
+  experiment (so where one doublet brings the stage to rest the next one's input continues
+  with the same sign: the stage reverses through zero velocity under a steady drive, as in the
+  middle of each doublet; a sign change there would stop it and send it back at the instant the
+  input steps, a reversal pair within one or two periods that the fit cannot place from the
+  positions at a low rate -- measured at 1 kHz: the fine pole biased to 10-17 vs 4.5 1/s),
+  ``n dt`` in ``[0.6, 1] x T`` with
   ``fine_input b_2 T^2 = amplitude_2``, the peak excursion; at least 6 periods, with ``|A|``
   lowered to keep the peak at a low rate), ``(r_2, w_2)`` the nominal model's
   response to it, and the PID only a weak hold (``W_2``) of the deviation from that response
@@ -277,9 +283,13 @@ class StageExcitation:
         t_max = math.sqrt(c.fine_amplitude_m / (c.fine_input * nominal.fine.b))
         rng = random.Random(c.seed + 7919)
         m = m0
+        sign = 0.0  # one sign for all the doublets of the experiment (the module docstring)
         while True:
             n = round(rng.uniform(0.6, 1.0) * t_max / dt)
-            amp = c.fine_input * rng.uniform(0.5, 1.0) * (1.0 if rng.random() < 0.5 else -1.0)
+            amp = c.fine_input * rng.uniform(0.5, 1.0)
+            first = 1.0 if rng.random() < 0.5 else -1.0
+            sign = sign or first
+            amp *= sign
             if n < _MIN_DOUBLET_PERIODS:  # a low rate: longer and smaller, same peak
                 n = _MIN_DOUBLET_PERIODS
                 amp = math.copysign(
