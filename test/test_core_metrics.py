@@ -286,3 +286,31 @@ def test_loop_timing_counts_misses_overruns_and_latency() -> None:
     assert loop_timing_metrics({})["latency_p99_ms"] is None
     with pytest.raises(InputError, match="publish times"):
         loop_timing(stamps, sent[:3], ans, period)
+
+
+@pytest.mark.parametrize("average", [True, False])
+@pytest.mark.parametrize("offset", [0.0, 0.3, 0.999])
+@pytest.mark.parametrize("missing", [0, 1, 2])
+def test_move_start_is_exact_when_the_first_samples_are_missing(
+    average: bool, offset: float, missing: int
+) -> None:
+    """A realtime run's bag may lack the samples right after the start (a late tick integrates
+    several periods and publishes one): the start is extrapolated back from the first moving
+    sample along the mass-damper arc, exactly (the constant-acceleration ``v / a`` missed it by
+    ``a h^2`` = 8.6 us at 500 Hz: a CI run reported ``t_start_s = -8.6e-06``)."""
+    from dualstage_ros.core.trajectory import ReferenceGenerator, TrajectoryConfig
+
+    h = 2e-3  # 500 Hz
+    t_move = (5.0 + offset) * h
+    cfg = TrajectoryConfig(alpha=0.9, targets_m=(0.005,))
+    gen = ReferenceGenerator(
+        StageModel(A, B), cfg, t0=t_move, average_period_s=h if average else 0.0
+    )
+    t = np.arange(60) * h
+    keep = np.ones(t.size, dtype=bool)
+    first = int(np.ceil(t_move / h - 1e-12))  # the first sample at or after the start
+    keep[first : first + missing] = False
+    t = t[keep]
+    pos, vel, acc = gen.sample_array(t)
+    mv = detect_move(_run(t, np.zeros(t.size), yr=pos, vr=vel, ar=acc))
+    assert abs(mv.t_start_s - t_move) < 1e-12, mv.t_start_s - t_move

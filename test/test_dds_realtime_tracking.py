@@ -168,8 +168,9 @@ def _check_against_replay(out: Path, metrics: dict[str, float], rate_hz: float) 
     assert e_run <= e_rep + tol
     # the fine stage never reaches its stops
     assert float(np.max(np.abs(data.y2))) < cfg.plant.fine_stroke_m, "fine stage on its stop"
-    # the metrics report what the replay was given
-    assert metrics["overruns"] == gaps and metrics["t_start_s"] == 0.0
+    # the metrics report what the replay was given; the move starts at the origin (detected
+    # from the reference to 1 ns, the stamps' resolution, also when the first samples are missing)
+    assert metrics["overruns"] == gaps and abs(metrics["t_start_s"]) < 1e-9
 
 
 def test_realtime_1khz_recommended_layout_tracks_as_its_timing_predicts(tmp_path: Path) -> None:

@@ -270,6 +270,6 @@ def test_realtime_run_completes_with_loop_statistics(tmp_path: Path) -> None:
     assert stats["latency_p50_ms"] is not None and stats["latency_p50_ms"] > 0.0
     # the metrics cover the run from the move start (duration_s counts from it): 500 periods;
     # the stage's ticks also hold the arming before it
-    assert ros["samples"] + ros["overruns"] >= 495 and ros["t_start_s"] == 0.0
+    assert ros["samples"] + ros["overruns"] >= 495 and abs(ros["t_start_s"]) < 1e-9  # 1 ns
     assert ros["ticks"] <= summary["ticks"]
     assert 0 <= ros["deadline_misses"] <= ros["ticks"]

@@ -176,6 +176,38 @@ def _is_average(t: FloatArray, vr: FloatArray, ar: FloatArray, k: int) -> bool:
     return h > 0.0 and step > 0.0 and abs(float(ar[k]) * h - dv) <= 1e-7 * step
 
 
+def _time_from_rest(t: FloatArray, vr: FloatArray, ar: FloatArray, k: int) -> float:
+    """Time [s] since the move left rest, at sample ``k`` of its first arc: ``v_k / a_k`` for a
+    constant acceleration, exact for the mass-damper arc ``v = c (1 - exp(-a (t - t_s)))`` when
+    the next period is on the same arc (its ratio ``E = a_{k+1} / a_k = exp(-a h)`` of equally
+    spaced samples gives the pole; ``v_k / a_k`` misses by ``~a h^2``, 8.6 us at 500 Hz)::
+
+        average a_k = (v_{k+1} - v_k) / h:  c x = a_k h / (1 - E),  c = v_k + c x,
+                                            tau = h ln(c x / c) / ln(E)
+        instantaneous a_k:                  a = -ln(E) / h,  tau = ln(1 + a v_k / a_k) / a
+    """
+    tau = float(vr[k] / ar[k])
+    n = t.size
+    if k + 1 >= n:
+        return tau
+    h = float(t[k + 1] - t[k])
+    e = float(ar[k + 1] / ar[k])
+    if not (h > 0.0 and math.exp(-0.5) < e < 1.0):  # not one damped arc (a switch, noise)
+        return tau
+    if _is_average(t, vr, ar, k):
+        if not (k + 2 < n and abs(float(t[k + 2] - t[k + 1]) - h) <= 1e-9 * h):
+            return tau
+        if not _is_average(t, vr, ar, k + 1):
+            return tau
+        cx = float(ar[k]) * h / (1.0 - e)
+        c = float(vr[k]) + cx
+        x = cx / c
+        return h * math.log(x) / math.log(e) if 0.0 < x < 1.0 else tau
+    pole = -math.log(e) / h
+    arg = 1.0 + pole * tau
+    return math.log(arg) / pole if arg > 1.0 else tau
+
+
 def detect_move(run: RunData, model: StageModel | None = None) -> MoveInfo:
     """Detect move timing from the reference signals alone.
 
@@ -223,7 +255,7 @@ def detect_move(run: RunData, model: StageModel | None = None) -> MoveInfo:
     ka = k0  # sample for alpha
     if moving[k0] and abs(ar[k0]) > ea and vr[k0] * ar[k0] > 0.0:
         prev = float(t[k0 - 1]) if k0 > 0 else -math.inf
-        t_start = max(prev, t_start - float(vr[k0] / ar[k0]))
+        t_start = max(prev, t_start - _time_from_rest(t, vr, ar, k0))
     elif (
         moving[k0]
         and abs(vr[k0]) <= ev
@@ -232,7 +264,7 @@ def detect_move(run: RunData, model: StageModel | None = None) -> MoveInfo:
         and vr[k0 + 1] * ar[k0 + 1] > 0.0
     ):
         ka = k0 + 1
-        ts0 = float(t[ka]) - float(vr[ka] / ar[ka])
+        ts0 = float(t[ka]) - _time_from_rest(t, vr, ar, ka)
         t_start = min(max(ts0, float(t[k0])), float(t[ka]))
     # end: last active sample
     k1 = int(idx[-1])
