@@ -1,7 +1,7 @@
 """Soak benchmark (not a test): realtime moves at 1 kHz for minutes; memory growth, deadline misses.
 
 Run:  .venv/bin/python bench/bench_soak.py [--minutes 10] [--rate 1000] [--move-period 0.5]
-                                           [--domain-id 78] [--json]
+                                           [--config FILE] [--domain-id 78] [--json]
 
 Starts the three nodes as separate processes (realtime mode, the package's YAML) on an isolated
 localhost domain, then, from this process, sends ``goal`` alternately ``+target`` and ``0``
@@ -17,7 +17,11 @@ Measured:
 - deadline misses, ticks and the miss fraction as the stage and the controller report them on
   ``/diagnostics`` (cumulative counters, last report), watchdog trips, refused inputs, the worst
   window latency p99;
-- the number of moves commanded.
+- the number of moves commanded;
+- **safety trips** (issue 9: a normal run is never tripped): every latch the stage and the
+  controller report on ``safe_stop`` (travel, speed, following error, loop health), with the time
+  into the soak and the reason. ``--config FILE`` runs a configuration of the package (e.g.
+  ``config/realtime_500hz.yaml``, its rate and gains) instead of the package YAML at ``--rate``.
 
 Every child is stopped at the end (also on Ctrl-C or an error): the supervisor's
 SIGINT/SIGTERM/SIGKILL ladder, PDEATHSIG if this process dies.
@@ -49,26 +53,28 @@ CONFIG = ROOT / "config" / "dualstage.yaml"
 NODES = ("stage_simulator", "pcsmc_controller", "trajectory_generator")
 
 
-def node_argv(node: str, rate: float, work: Path, rt_priority: int = 0) -> list[str]:
-    """Command line of one node in realtime mode at ``rate`` Hz: the package YAML plus an
-    override YAML under the node's name (``-p`` would lose against the YAML's node section)."""
+def node_argv(
+    node: str, rate: float | None, work: Path, rt_priority: int = 0, config: Path | None = None
+) -> list[str]:
+    """Command line of one node in realtime mode at ``rate`` Hz: the package YAML (or
+    ``config``, at its own rate when ``rate`` is None) plus an override YAML under the node's
+    name (``-p`` would lose against the YAML's node section)."""
     import yaml
 
     mode = "loop_mode" if node == "pcsmc_controller" else "mode"
-    values: dict[str, Any] = {
-        "control_rate_hz": float(rate),
-        mode: "realtime",
-        "rt_priority": rt_priority,
-    }
+    values: dict[str, Any] = {mode: "realtime", "rt_priority": rt_priority}
+    if rate is not None:
+        values["control_rate_hz"] = float(rate)
     if node == "stage_simulator":
         values.update({"duration_s": 0.0, "autostart": True})
     if node == "trajectory_generator":
         values.update({"targets_m": [0.0]})
-    if node == "pcsmc_controller":  # the package's null motion is tuned for 5 kHz: the core's
-        values.update({"null_motion": {"kp": 3500.0, "kd": 23.0}})  # (stable at 1 kHz)
+    if node == "pcsmc_controller" and config is None:  # the package's null motion is tuned for
+        values.update({"null_motion": {"kp": 3500.0, "kd": 23.0}})  # 5 kHz: the core's (1 kHz)
     override = work / f"{node}.soak.yaml"
     override.write_text(yaml.safe_dump({node: {"ros__parameters": values}}))
-    args = ["--ros-args", "--params-file", str(CONFIG), "--params-file", str(override)]
+    base = CONFIG if config is None else config
+    args = ["--ros-args", "--params-file", str(base), "--params-file", str(override)]
     return python_module_argv(f"dualstage_ros.nodes.{node}", *args)
 
 
@@ -89,11 +95,13 @@ def soak(args: argparse.Namespace) -> dict[str, Any]:
     env = rosenv.ros_environment(lease.domain_id)
     rosenv.apply_to_current_process(lease.domain_id)
     import rclpy
-    from diagnostic_msgs.msg import DiagnosticArray
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
     from rclpy.experimental import EventsExecutor
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
     from std_msgs.msg import Float64
 
+    from dualstage_ros import qos as ds_qos
+    from dualstage_ros.conversions import safe_stop_from_msg
     from dualstage_ros.diagnostics import status_values
 
     duration = args.minutes * 60.0
@@ -105,9 +113,20 @@ def soak(args: argparse.Namespace) -> dict[str, Any]:
     cpu0: dict[str, float] = {}
     moves = 0
     result: dict[str, Any] = {}
+    trips: list[dict[str, Any]] = []
+    config = Path(args.config).resolve() if args.config else None
+    rate = args.rate if args.rate is not None or config is not None else 1000.0
+    if config is not None:
+        import yaml
+
+        rate_run = args.rate or float(
+            yaml.safe_load(config.read_text())["/**"]["ros__parameters"]["control_rate_hz"]
+        )
+    else:
+        rate_run = float(rate or 1000.0)
     with Supervisor(log_dir, env=env) as sup:
         for node in NODES:
-            sup.start(node, node_argv(node, args.rate, log_dir, args.rt_priority))
+            sup.start(node, node_argv(node, rate, log_dir, args.rt_priority, config))
         procs = {n: psutil.Process(sup[n].pid) for n in NODES}
         rclpy.init(domain_id=lease.domain_id)
         probe = rclpy.create_node("soak_probe")
@@ -125,6 +144,15 @@ def soak(args: argparse.Namespace) -> dict[str, Any]:
                     worst_p99[name] = max(worst_p99.get(name, 0.0), p99)
 
         probe.create_subscription(DiagnosticArray, "/diagnostics", on_diag, qos)
+
+        def on_safe_stop(msg: DiagnosticStatus) -> None:
+            source, reason = safe_stop_from_msg(msg)
+            if reason:
+                trips.append({"t_s": time.monotonic() - t_start, "node": source, "reason": reason})
+                if not args.json:
+                    print(f"[soak] TRIP {source}: {reason}", flush=True)
+
+        probe.create_subscription(DiagnosticStatus, "safe_stop", on_safe_stop, ds_qos.SAFE_STOP)
         goal_pub = probe.create_publisher(Float64, "goal", 10)
         ex = EventsExecutor()
         ex.add_node(probe)
@@ -203,6 +231,9 @@ def soak(args: argparse.Namespace) -> dict[str, Any]:
             "loop_rate_hz",
             "dropped_samples",
             "estop",
+            "travel_trips",
+            "loop_health_trips",
+            "following_error_trips",
         )
         loops[n] = {k: d[k] for k in keep if k in d}
         loops[n].update({k: v for k, v in d.items() if k.startswith("refused.")})
@@ -221,7 +252,9 @@ def soak(args: argparse.Namespace) -> dict[str, Any]:
             },
             "minutes": args.minutes,
             "rt_priority": args.rt_priority,
-            "rate_hz": args.rate,
+            "rate_hz": rate_run,
+            "config": str(config) if config is not None else "package",
+            "safety_trips": trips,
             "warmup_s": warmup,
             "moves": moves,
             "memory": memory,
@@ -236,7 +269,10 @@ def soak(args: argparse.Namespace) -> dict[str, Any]:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--minutes", type=float, default=10.0, help="soak length [min] (default 10)")
-    p.add_argument("--rate", type=float, default=1000.0, help="control rate [Hz] (default 1000)")
+    p.add_argument(
+        "--rate", type=float, default=None, help="control rate [Hz] (1000; --config: its own)"
+    )
+    p.add_argument("--config", default=None, help="params file instead of the package YAML")
     p.add_argument("--move-period", type=float, default=0.5, help="s between goals (default 0.5)")
     p.add_argument("--target", type=float, default=0.005, help="move length [m] (default 5 mm)")
     p.add_argument("--sample-s", type=float, default=5.0, help="memory sampling period [s]")
@@ -268,6 +304,10 @@ def main(argv: list[str] | None = None) -> int:
             f"{r['growth_percent']:>10.2f}{r['slope_mib_per_min']:>9.3f}"
             f"{res['cpu_percent'].get(n, math.nan):>7.1f}"
         )
+    trips = res["safety_trips"]
+    print(f"safety trips: {len(trips)} ({res['config']})")
+    for tr in trips:
+        print(f"  {tr['t_s']:8.1f} s  {tr['node']}: {tr['reason']}")
     for n, lp in res["loops"].items():
         print(f"{n}: " + ", ".join(f"{k}={v}" for k, v in lp.items()))
     ok = all(r["growth_percent"] < 5.0 for r in res["memory"].values())

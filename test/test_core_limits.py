@@ -179,11 +179,33 @@ def test_following_error_nan_counts_as_beyond_and_disabled_never_trips() -> None
 
 def test_loop_health_trips_beyond_fraction_of_a_full_window() -> None:
     mon = LoopHealthMonitor(LoopHealthConfig(window=100, max_fraction=0.5))
-    for _ in range(99):  # window not full yet: never trips, even all bad
+    for _ in range(100):  # a full healthy window
+        assert mon.update(False) is MonitorResult.OK
+    for _ in range(50):  # 50 of the last 100 bad: at the fraction, not beyond
         assert mon.update(True) is MonitorResult.OK
     assert mon.update(True) is MonitorResult.TRIPPED
-    assert mon.latched and "100.0% of the last 100 periods" in mon.reason
+    assert mon.latched and "51 of the last 100 periods" in mon.reason, mon.reason
+    assert "51.0% of the 100-period window" in mon.reason
     assert "loop_health.max_fraction = 0.5" in mon.reason
+
+
+def test_loop_health_trips_before_the_window_fills_when_the_loop_is_that_broken() -> None:
+    """A loop missing every period trips once more than max_fraction x window of them are bad
+    (51 of a 100-period window), not after the whole window: the full window would trip on
+    those same periods anyway."""
+    mon = LoopHealthMonitor(LoopHealthConfig(window=100, max_fraction=0.5))
+    for _ in range(50):  # 50 bad: not beyond 50 % of the window
+        assert mon.update(True) is MonitorResult.OK
+    assert mon.update(True) is MonitorResult.TRIPPED
+    assert mon.latched and "51 of the last 51 periods" in mon.reason, mon.reason
+    assert "51.0% of the 100-period window" in mon.reason
+    assert "loop_health.max_fraction = 0.5" in mon.reason
+    # the same periods after a healthy start: trips when the count, not the window, says so
+    mon = LoopHealthMonitor(LoopHealthConfig(window=100, max_fraction=0.5))
+    for _ in range(20):
+        mon.update(False)
+    results = [mon.update(True) for _ in range(51)]
+    assert results[-1] is MonitorResult.TRIPPED and MonitorResult.TRIPPED not in results[:-1]
 
 
 def test_loop_health_at_the_fraction_does_not_trip() -> None:

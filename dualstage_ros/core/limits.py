@@ -535,8 +535,11 @@ class LoopHealthMonitor:
     """Sliding-window loop supervision (:class:`LoopHealthConfig`), latched.
 
     :meth:`update` records one control period: ``bad`` periods (a missed deadline or an
-    overrun) count; the trip latches when the window is full and more than ``max_fraction`` of
-    it is bad. Memory is the window (a deque of booleans). :meth:`reset` releases only when the
+    overrun) count; the trip latches as soon as more than ``max_fraction x window`` of the last
+    ``window`` periods are bad -- before the window has filled if the loop is that broken (a
+    trip the full window would give anyway: those periods are still in it then; a loop that
+    misses every period trips after ``max_fraction x window`` periods, not ``window``). Memory
+    is the window (a deque of booleans). :meth:`reset` releases only when the
     fraction over the periods since the trip is back within the limit (at least a full window of
     them: the loop must have run healthily for a window).
     """
@@ -577,20 +580,22 @@ class LoopHealthMonitor:
             self.worst_fraction = frac
         if self.latched:
             return MonitorResult.LATCHED
-        if not self.config.enabled or not self.full:
+        window = self.config.window
+        if not self.config.enabled or self._bad <= self.config.max_fraction * window:
             return MonitorResult.OK
-        if frac > self.config.max_fraction:
-            self.latched = True
-            self.trips += 1
-            self.value = frac
-            self.reason = (
-                f"loop health: {frac:.1%} of the last {self.config.window} periods missed or "
-                f"overrun, beyond loop_health.max_fraction = {self.config.max_fraction:g}"
-            )
-            self._win.clear()
-            self._bad = 0
-            return MonitorResult.TRIPPED
-        return MonitorResult.OK
+        seen = len(self._win)
+        frac = self._bad / window  # of the window (the periods not seen yet are not bad)
+        self.latched = True
+        self.trips += 1
+        self.value = frac
+        self.reason = (
+            f"loop health: {self._bad} of the last {seen} periods missed or overrun, "
+            f"{frac:.1%} of the {window}-period window, beyond "
+            f"loop_health.max_fraction = {self.config.max_fraction:g}"
+        )
+        self._win.clear()
+        self._bad = 0
+        return MonitorResult.TRIPPED
 
     def reset(self) -> str | None:
         """Release if a full healthy window passed since the trip; else return why not."""
