@@ -14,7 +14,13 @@ Pairing (parameter ``loop_mode``; named so because ``mode`` is the core's ``dual
   when there is one (the trajectory node publishes on the stage's sample grid, ahead of time),
   else with the reference received last propagated to the state's stamp (second order:
   ``r + v dt + a dt^2 / 2``, ``v + a dt``, ``a``, with ``|dt|`` at most 3 periods: a stale
-  reference is held, not extrapolated); before any reference the command is zero.
+  reference is held, not extrapolated); before any reference, a stage found at rest (end-point
+  speed at most ``_HOLD_MAX_SPEED``, or no velocity measured) is held at its first measured end
+  point (a drive in position hold: zero input let the simulator's disturbances move it 0.3 mm in
+  the 45 ms a reference took to be discovered at start-up), and a moving one (a controller
+  restarted mid-motion) gets zero input until the reference comes, as before (the trajectory
+  then re-plans from where the stage is: holding a stage that coasts at speed would brake it
+  against a point it has passed).
   The applied input echoed in ``joint_states.effort`` is handed to the observer, so a late
   command does not corrupt the perturbation estimate.
 
@@ -31,6 +37,7 @@ at start-up and on every change (``on_unstable``: ``error`` refuses, ``warn`` lo
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 import warnings
@@ -111,6 +118,12 @@ class ControllerNodeConfig:
     watchdog_periods: int = 10
     wait_for_recorder: bool = False
     limits: LimitsConfig = field(default_factory=LimitsConfig)
+
+
+#: realtime, before any reference: a stage this slow [m/s] is held where it is (module doc); 1 mm/s
+#: brakes to rest within a few um
+_HOLD_MAX_SPEED = 1e-3
+_NO_HOLD = RefSample(math.nan, 0.0, 0.0)  # a moving stage: zero input until the reference
 
 
 def _specs() -> dict[str, Any]:
@@ -208,6 +221,7 @@ class PCSMCControllerNode(Node):
         # realtime: newest reference (stamp_ns, sample)
         self._ref_stamp = 0
         self._ref: RefSample | None = None
+        self._hold_ref: RefSample | None = None  # realtime, before any reference (module doc)
         self.steps = 0
         self.republished = 0
         self.propagated = 0  # realtime: states answered with a propagated reference
@@ -476,8 +490,16 @@ class PCSMCControllerNode(Node):
         ref = refs.pop(stamp, None) if refs else None
         if ref is None:  # no sample for this very time: propagate the newest one
             r = self._ref
-            if r is None:
-                self._publish(0.0, 0.0, stamp, None)
+            if r is None:  # before any reference (module doc)
+                if self._hold_ref is None:
+                    y1, y2 = sample.positions
+                    vel = sample.velocities
+                    at_rest = vel is None or abs(vel[0] + vel[1]) <= _HOLD_MAX_SPEED
+                    self._hold_ref = RefSample(y1 + y2, 0.0, 0.0) if at_rest else _NO_HOLD
+                if self._hold_ref is _NO_HOLD:
+                    self._publish(0.0, 0.0, stamp, None)
+                    return
+                self._step(sample, self._hold_ref, _applied(sample) if self._started else None)
                 return
             # bounded: a stale reference (trajectory node stalled or gone) is held, never
             # extrapolated far (a bang-bang acceleration would run the stage away)
