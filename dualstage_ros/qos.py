@@ -13,7 +13,10 @@ still receives it.
 ``~/run_summary`` (the stage's end-of-run statistics) is reliable and transient-local, depth 1:
 a reader that joins after the run still gets it while the stage is up.
 ``safe_stop`` (each node's latched safe stop, on every change) is reliable and transient-local,
-depth 1 per writer: a trajectory node that starts (or restarts) after a trip still sees it.
+depth 10: a trajectory node that starts (or restarts) after a trip still sees it (a late joiner
+gets each writer's last changes in order, so it ends in the current state), and a reader's
+history holds the changes of several writers that arrive together (depth 1 kept only the
+newest of them: the stage's and the controller's start-up states overwrote each other).
 """
 
 from __future__ import annotations
@@ -66,7 +69,7 @@ RUN_SUMMARY = QoSProfile(
 )
 SAFE_STOP = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
-    depth=1,
+    depth=10,
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )

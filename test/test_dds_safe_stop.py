@@ -19,16 +19,14 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from conftest import ros_env
-from fixtures.faults import CONTROLLER_500HZ, FIXTURES, Probe, node_argv
+from fixtures.faults import Probe, supervised_probe
+from fixtures.faults import start_loop_500hz as _start
 
 from dualstage_ros.launcher import Supervisor
 
 pytestmark = [pytest.mark.dds, pytest.mark.timeout(180)]
 
 DOMAIN = 77
-RATE = 500.0
-RT = "rt_priority:=20"
 STAGE = "/stage_simulator"
 CTRL = "/pcsmc_controller"
 NO_LOOP_HEALTH = "limits.loop_health.enabled:=false"
@@ -36,32 +34,8 @@ NO_LOOP_HEALTH = "limits.loop_health.enabled:=false"
 
 @pytest.fixture
 def env(tmp_path: Path) -> Iterator[tuple[Supervisor, Probe, Path]]:
-    with (
-        Supervisor(tmp_path / "logs", env=ros_env(DOMAIN, PYTHONPATH=str(FIXTURES))) as sup,
-        Probe(DOMAIN) as probe,
-    ):
-        try:
-            yield sup, probe, tmp_path
-        finally:
-            for child in sup:
-                print(f"--- {child.name} ---\n{child.log_tail(15)}")
-
-
-def _start(
-    sup: Supervisor,
-    work: Path,
-    mode: str,
-    stage: tuple[str, ...] = (),
-    traj: tuple[str, ...] = (),
-    ctrl: tuple[str, ...] = (),
-) -> None:
-    kw = {"rate": RATE, "workdir": work, "mode": mode}
-    sup.start("pcsmc_controller", node_argv("pcsmc_controller", *CONTROLLER_500HZ, RT, *ctrl, **kw))
-    sup.start("trajectory_generator", node_argv("trajectory_generator", RT, *traj, **kw))
-    sup.start(
-        "stage_simulator",
-        node_argv("stage_simulator", "perturbation.enabled:=false", RT, *stage, **kw),
-    )
+    with supervised_probe(DOMAIN, tmp_path) as out:
+        yield out
 
 
 def _diag(probe: Probe, node: str, key: str) -> str:

@@ -19,31 +19,21 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from conftest import ros_env
-from fixtures.faults import CONTROLLER_500HZ, FIXTURES, Probe, node_argv
+from fixtures.faults import Probe, start_loop_500hz, supervised_probe
 
 from dualstage_ros.launcher import Supervisor
 
 pytestmark = [pytest.mark.dds, pytest.mark.timeout(180)]
 
 DOMAIN = 83
-RATE = 500.0
-RT = "rt_priority:=20"
 STROKE = 0.0005
 TRAVEL = 0.1
 
 
 @pytest.fixture
 def env(tmp_path: Path) -> Iterator[tuple[Supervisor, Probe, Path]]:
-    with (
-        Supervisor(tmp_path / "logs", env=ros_env(DOMAIN, PYTHONPATH=str(FIXTURES))) as sup,
-        Probe(DOMAIN) as probe,
-    ):
-        try:
-            yield sup, probe, tmp_path
-        finally:
-            for child in sup:
-                print(f"--- {child.name} ---\n{child.log_tail(15)}")
+    with supervised_probe(DOMAIN, tmp_path) as out:
+        yield out
 
 
 def _start(
@@ -54,16 +44,7 @@ def _start(
     ctrl: tuple[str, ...] = (),
     mode: str = "realtime",
 ) -> None:
-    kw = {"rate": RATE, "workdir": work, "mode": mode}
-    sup.start("pcsmc_controller", node_argv("pcsmc_controller", *CONTROLLER_500HZ, RT, *ctrl, **kw))
-    sup.start(
-        "trajectory_generator",
-        node_argv("trajectory_generator", "targets_m:=[0.0]", RT, *traj, **kw),
-    )
-    sup.start(
-        "stage_simulator",
-        node_argv("stage_simulator", "perturbation.enabled:=false", RT, *stage, **kw),
-    )
+    start_loop_500hz(sup, work, mode, stage, ("targets_m:=[0.0]", *traj), ctrl)
 
 
 def _running(probe: Probe) -> object:
