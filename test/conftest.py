@@ -50,3 +50,16 @@ def _no_process_left_behind() -> Iterator[None]:
         except psutil.Error:
             names.append(str(p.pid))
     assert not names, f"processes left behind by the tests (killed now): {names}"
+
+
+@contextlib.contextmanager
+def rclpy_context(domain_id: int) -> Iterator[object]:
+    """An initialized rclpy context on ``domain_id`` for in-process node tests, shut down after."""
+    import rclpy
+
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=domain_id)
+    try:
+        yield context
+    finally:
+        rclpy.try_shutdown(context=context)

@@ -11,6 +11,7 @@ import pytest
 
 rclpy = pytest.importorskip("rclpy")
 
+from conftest import rclpy_context  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 
 from dualstage_ros.conversions import fill_joint_states, make_joint_states  # noqa: E402
@@ -25,12 +26,8 @@ GAINS_1KHZ = {"observer.q_cutoff_hz": 100.0, "null_motion.kp": 3500.0, "null_mot
 
 @pytest.fixture
 def ctx() -> Iterator[object]:
-    context = rclpy.Context()
-    rclpy.init(context=context, domain_id=70)
-    try:
+    with rclpy_context(70) as context:
         yield context
-    finally:
-        rclpy.try_shutdown(context=context)
 
 
 def _node(ctx: object) -> PCSMCControllerNode:

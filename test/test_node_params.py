@@ -10,6 +10,7 @@ import pytest
 
 rclpy = pytest.importorskip("rclpy")
 
+from conftest import rclpy_context  # noqa: E402
 from rcl_interfaces.msg import ParameterType  # noqa: E402
 from rclpy.lifecycle import TransitionCallbackReturn  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
@@ -24,12 +25,8 @@ pytestmark = pytest.mark.ros
 
 @pytest.fixture
 def ctx() -> Iterator[object]:
-    context = rclpy.Context()
-    rclpy.init(context=context, domain_id=67)
-    try:
+    with rclpy_context(67) as context:
         yield context
-    finally:
-        rclpy.try_shutdown(context=context)
 
 
 def _params(**kw: object) -> list[Parameter]:

@@ -14,6 +14,7 @@ import pytest
 
 rclpy = pytest.importorskip("rclpy")
 
+from conftest import rclpy_context  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
 
@@ -33,12 +34,8 @@ CTRL = "/pcsmc_controller"
 
 @pytest.fixture
 def ctx() -> Iterator[object]:
-    context = rclpy.Context()
-    rclpy.init(context=context, domain_id=69)
-    try:
+    with rclpy_context(69) as context:
         yield context
-    finally:
-        rclpy.try_shutdown(context=context)
 
 
 def _node(ctx: object, **kw: object) -> TrajectoryGenerator:

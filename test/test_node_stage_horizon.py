@@ -12,6 +12,7 @@ import pytest
 
 rclpy = pytest.importorskip("rclpy")
 
+from conftest import rclpy_context  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 
 from dualstage_ros.conversions import fill_command_plan, make_command  # noqa: E402
@@ -49,12 +50,8 @@ class FakeTime:
 
 @pytest.fixture
 def ctx() -> Iterator[object]:
-    context = rclpy.Context()
-    rclpy.init(context=context, domain_id=68)
-    try:
+    with rclpy_context(68) as context:
         yield context
-    finally:
-        rclpy.try_shutdown(context=context)
 
 
 def _stage(ctx: object, monkeypatch: pytest.MonkeyPatch) -> tuple[StageSimulator, FakeTime, list]:
