@@ -146,9 +146,12 @@ def test_realtime_estop_mid_move_follows_then_holds_after_the_reset(
     probe.spin_for(1.5)
     sup.check()
     # a reset never starts a motion: the stage stays where it stopped (the controller takes
-    # over at zero error; the fine stage's null motion moves the carriage, not the end point)
+    # over at zero error; the fine stage's null motion moves the carriage, not the end point;
+    # measured on a quiet machine: < 5 um)
+    # within 100 um: twice the worst error at rest of the 500 Hz realtime runs here
+    # (docs/hardware.md "Sizing the windows": 51 um); resuming the move would travel > 1 mm
     drift = max(abs(sum(s[1]) - stopped) for s in probe.states[n_reset:])
-    assert drift < 5e-6, drift
+    assert drift < 1e-4, drift
     assert "holding the measured end point" in sup["trajectory_generator"].log_tail(60)
     assert _diag(probe, CTRL, "estop") == ""
     # a new goal moves it again

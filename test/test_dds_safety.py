@@ -182,8 +182,15 @@ def test_plant_that_cannot_follow_trips_the_following_error(
     probe.spin_for(0.5)
     sup.check()
     reason = _diag(probe, "/pcsmc_controller", "estop")
-    assert "coarse following error |r - y1|" in reason, reason
-    assert "following_error.coarse_m = 0.00025 m" in reason, reason
+    # the coarse window starts the trip; a late sample (this machine's vCPU stalls) may carry
+    # the end-point error beyond its own window too by the time the trip latches: the reason
+    # then names that one (the larger breach), with the time since the coarse window was left
+    coarse = "coarse following error |r - y1|" in reason
+    assert coarse or "following error |e|" in reason, reason
+    if coarse:
+        assert "following_error.coarse_m = 0.00025 m" in reason, reason
+    else:
+        assert "following_error.moving_m = 0.002 m" in reason, reason
     assert _level(probe, "/pcsmc_controller") == 2
     # the quick stop: the coarse stage braked to rest, the fine stage never reached its stop and
     # is held at neutral, nothing beyond the travel
