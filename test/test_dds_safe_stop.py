@@ -129,11 +129,13 @@ def test_realtime_estop_mid_move_follows_then_holds_after_the_reset(
     assert res.success, res.message  # type: ignore[attr-defined]
     n_stop = len(probe.states)
     # zero input (the e-stop is STO): the stage coasts to rest on its damping (tau = 1 / a1 =
-    # 0.47 s; from 0.03 m/s about 14 mm further), short of the target; 4 s = 8.6 tau
+    # 0.47 s; from 0.03 m/s about 14 mm further; a probe that lags stops it later and faster,
+    # and it may coast past the target); 4 s = 8.6 tau
     probe.spin_for(4.0)
     sup.check()
     stopped = _end(probe)
-    assert 0.1 * target < stopped < target - 1e-3, stopped
+    # away from the target, so that a resumed move would show (> 1 mm) against the hold
+    assert stopped > 0.1 * target and abs(stopped - target) > 1e-3, stopped
     assert abs(probe.states[-1][2][0]) < 1e-4, probe.states[-1]  # coarse at rest [m/s]
     assert all(e == (0.0, 0.0) for e in probe.efforts[n_stop + 5 :])  # the latch holds zero
     # the reference followed the measured end point: the controller saw no following error

@@ -165,12 +165,17 @@ def test_plant_that_cannot_follow_trips_the_following_error(
     # stroke for the overshoot of a late tick before the trip (0.8 x left too little: seen at
     # its stop once on a machine whose vCPUs stall)
     coarse_window = 0.5 * STROKE
+    # the loop-health trips off and a short arming: the following error is under test, and a
+    # loop on this machine may miss half its periods for seconds (BENCHMARKS.md "Machine
+    # floor"): the stage's loop-health latch would then stop the stage first (the reference
+    # follows it: no following error), and a 200-period arming may never complete
+    no_lh = "limits.loop_health.enabled:=false"
     _start(
         sup,
         work,
-        stage=("coarse.b:=1.093",),  # a tenth of the nominal 10.93 m/s^2
-        traj=("outage_periods:=10",),
-        ctrl=(f"limits.following_error.coarse_m:={coarse_window}",),
+        stage=("coarse.b:=1.093", no_lh),  # a tenth of the nominal 10.93 m/s^2
+        traj=("outage_periods:=10", "arm_periods:=20"),
+        ctrl=(f"limits.following_error.coarse_m:={coarse_window}", no_lh),
     )
     goal = _running(probe)
     from std_msgs.msg import Float64
