@@ -115,15 +115,15 @@ def soak(args: argparse.Namespace) -> dict[str, Any]:
     result: dict[str, Any] = {}
     trips: list[dict[str, Any]] = []
     config = Path(args.config).resolve() if args.config else None
-    rate = args.rate if args.rate is not None or config is not None else 1000.0
-    if config is not None:
+    # the rate given to the nodes (None: the config's own) and the rate the soak runs at
+    rate = args.rate if args.rate is not None else (None if config is not None else 1000.0)
+    if rate is None:
         import yaml
 
-        rate_run = args.rate or float(
-            yaml.safe_load(config.read_text())["/**"]["ros__parameters"]["control_rate_hz"]
-        )
+        params = yaml.safe_load(config.read_text())["/**"]["ros__parameters"]  # type: ignore[union-attr]
+        rate_run = float(params["control_rate_hz"])
     else:
-        rate_run = float(rate or 1000.0)
+        rate_run = float(rate)
     with Supervisor(log_dir, env=env) as sup:
         for node in NODES:
             sup.start(node, node_argv(node, rate, log_dir, args.rt_priority, config))

@@ -37,7 +37,6 @@ at start-up and on every change (``on_unstable``: ``error`` refuses, ``warn`` lo
 
 from __future__ import annotations
 
-import math
 import sys
 import time
 import warnings
@@ -123,7 +122,6 @@ class ControllerNodeConfig:
 #: realtime, before any reference: a stage this slow [m/s] is held where it is (module doc); 1 mm/s
 #: brakes to rest within a few um
 _HOLD_MAX_SPEED = 1e-3
-_NO_HOLD = RefSample(math.nan, 0.0, 0.0)  # a moving stage: zero input until the reference
 
 
 def _specs() -> dict[str, Any]:
@@ -222,6 +220,7 @@ class PCSMCControllerNode(Node):
         self._ref_stamp = 0
         self._ref: RefSample | None = None
         self._hold_ref: RefSample | None = None  # realtime, before any reference (module doc)
+        self._hold_decided = False
         self.steps = 0
         self.republished = 0
         self.propagated = 0  # realtime: states answered with a propagated reference
@@ -491,12 +490,13 @@ class PCSMCControllerNode(Node):
         if ref is None:  # no sample for this very time: propagate the newest one
             r = self._ref
             if r is None:  # before any reference (module doc)
-                if self._hold_ref is None:
+                if not self._hold_decided:  # on the first state: at rest, or moving
+                    self._hold_decided = True
                     y1, y2 = sample.positions
                     vel = sample.velocities
-                    at_rest = vel is None or abs(vel[0] + vel[1]) <= _HOLD_MAX_SPEED
-                    self._hold_ref = RefSample(y1 + y2, 0.0, 0.0) if at_rest else _NO_HOLD
-                if self._hold_ref is _NO_HOLD:
+                    if vel is None or abs(vel[0] + vel[1]) <= _HOLD_MAX_SPEED:
+                        self._hold_ref = RefSample(y1 + y2, 0.0, 0.0)
+                if self._hold_ref is None:  # found moving: zero until the reference
                     self._publish(0.0, 0.0, stamp, None)
                     return
                 self._step(sample, self._hold_ref, _applied(sample) if self._started else None)

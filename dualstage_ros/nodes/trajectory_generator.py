@@ -104,6 +104,12 @@ NODE_NAME = "trajectory_generator"
 LOOP_NODES = frozenset({"trajectory_generator", "pcsmc_controller", "stage_simulator"})
 
 
+def _end_state(m: Any) -> tuple[float, float]:
+    """End point ``y1 + y2`` [m] and its velocity [m/s] (0 without velocities) of a sample."""
+    vel = m.velocities
+    return m.positions[0] + m.positions[1], 0.0 if vel is None else vel[0] + vel[1]
+
+
 #: parameters that change the plan (refused while a safe stop is latched)
 _PLAN_PARAMS = frozenset(prefixed_specs(TrajectoryConfig))
 
@@ -254,6 +260,7 @@ class TrajectoryGenerator(Node):
     def __init__(self, bus: LocalBus | None = None, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
         self._bus = bus
+        self._stops = SafeStops()  # the loop's latched safe stops (before the parameter veto)
         self.params = ParameterGuard(
             self,
             _specs(),
@@ -309,7 +316,6 @@ class TrajectoryGenerator(Node):
         self._meas: Any = None
         self._outage_sub: Any = None
         # safe stops of the loop's nodes (module doc): gate, goals, follow the measured state
-        self._stops = SafeStops()
         self._latch_follow = False  # realtime: following the measured state for a latch
         self._hold_on_resume = False  # a latch was seen: the next resume holds, not moves
         self.create_subscription(DiagnosticStatus, "safe_stop", self._on_safe_stop, qos.SAFE_STOP)
@@ -536,11 +542,7 @@ class TrajectoryGenerator(Node):
         # position: the loop holds the stage there while it arms
         if (self.outage or self._latch_follow) and self._meas is not None and self._gate.opened:
             m = self._meas
-            vel = m.velocities
-            ref = RefSample(
-                m.positions[0] + m.positions[1], 0.0 if vel is None else vel[0] + vel[1], 0.0
-            )
-            fill_reference(self._msg, m.stamp_ns, ref)
+            fill_reference(self._msg, m.stamp_ns, RefSample(*_end_state(m), 0.0))
             self._last_stamp = m.stamp_ns
             self._send()
             self.published += 1
@@ -695,8 +697,7 @@ class TrajectoryGenerator(Node):
         """Re-plan to hold the measured end point of sample ``m`` (after a safe stop)."""
         gen = self.gen
         assert gen is not None
-        y = m.positions[0] + m.positions[1]
-        v = 0.0 if m.velocities is None else m.velocities[0] + m.velocities[1]
+        y, v = _end_state(m)
         gen.restart_from(y, v, self.now_s(), hold=True)
         self._hold_on_resume = False
         self.get_logger().info(
@@ -729,8 +730,7 @@ class TrajectoryGenerator(Node):
         if self._stops.active:  # the controller answers again, a stop still latched: follow on
             return
         m = self._meas
-        y = m.positions[0] + m.positions[1]
-        v = 0.0 if m.velocities is None else m.velocities[0] + m.velocities[1]
+        y, v = _end_state(m)
         t = self.now_s()
         if self.gen is None:
             traj = dataclasses.replace(self.cfg.trajectory, start_position_m=y, targets_m=())
@@ -779,12 +779,14 @@ class TrajectoryGenerator(Node):
 
     def _veto_params(self, names: tuple[str, ...]) -> str | None:
         """A new plan (a trajectory parameter) is refused while a safe stop is latched, as a goal
-        is (``_stops`` does not exist yet while the parameters are first declared)."""
-        stops: SafeStops | None = getattr(self, "_stops", None)
+        is."""
         plan = [n for n in names if n in _PLAN_PARAMS]
-        if stops is None or not stops.active or not plan:
+        if not self._stops.active or not plan:
             return None
-        return f"{', '.join(plan)} refused: safe stop latched ({stops.summary()}); reset it first"
+        return (
+            f"{', '.join(plan)} refused: safe stop latched ({self._stops.summary()}); "
+            "reset it first"
+        )
 
     def _on_params(self, cfg: TrajectoryNodeConfig, names: tuple[str, ...]) -> None:
         self.cfg = cfg
