@@ -34,7 +34,8 @@ from dualstage_ros.core.identify import (
 )
 from dualstage_ros.core.metrics import compute_metrics
 from dualstage_ros.core.model import DualStageModel, StageModel
-from dualstage_ros.core.plant import EncoderConfig, PlantConfig
+from dualstage_ros.core.perturbation import FrictionConfig, StagePerturbationConfig
+from dualstage_ros.core.plant import DualStagePlant, EncoderConfig, PlantConfig
 from dualstage_ros.core.simulate import simulate
 from dualstage_ros.core.timing import reconstruct_applied
 from dualstage_ros.core.tune import _gains, spectral_radius, tune
@@ -87,21 +88,75 @@ def test_every_95_interval_contains_the_truth_over_seeds(fits: dict[int, DualSta
                 assert lo <= value <= hi, (seed, f.stage, name, lo, value, hi)
 
 
-def test_the_fine_pole_interval_says_it_is_not_pinned(fits: dict[int, DualStageFit]) -> None:
-    # within +-150 um the damping term a v is ~1 % of b u: the interval is wide, honestly
+def test_the_fine_pole_is_pinned_and_its_interval_holds_the_truth(
+    fits: dict[int, DualStageFit],
+) -> None:
+    # within +-150 um the damping term a v is ~1 % of b u; with both unknowns of every friction
+    # event fitted and the model's own velocity for the signs it is pinned to ~1 %
     for fit in fits.values():
         lo, hi = fit.fine.a_ci95
-        assert hi - lo > 0.5 * _a_eff(TRUE.fine)
-        assert fit.fine.b_rel_ci < 0.02  # while b is pinned
+        assert lo <= _a_eff(TRUE.fine) <= hi
+        assert hi - lo < 0.1 * _a_eff(TRUE.fine)
+        assert fit.fine.b_rel_ci < 0.002
         c_lo, c_hi = fit.coarse.a_ci95
-        assert c_hi - c_lo < 0.2 * _a_eff(TRUE.coarse)  # the coarse pole is
+        assert c_hi - c_lo < 0.01 * _a_eff(TRUE.coarse)
+
+
+def _lockstep_record(
+    plant_config: PlantConfig, exc: ExcitationConfig, rate: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The lockstep experiment with the plant's true velocities: t, y2, v2, u2."""
+    dt = 1.0 / rate
+    plant = DualStagePlant(plant_config, dt)
+    law = StageExcitation(DualStageModel(), exc, dt)
+    rows = []
+    for k in range(round(exc.duration_s * rate) + 1):
+        m = plant.measure()
+        u1, u2 = law.plan(k * dt, m.y1, m.y2, m.v1, m.v2, 1)[:2]
+        rows.append((k * dt, m.y2, m.v2, u2))
+        plant.step(u1, u2)
+    tab = np.array(rows)
+    return tab[:, 0], tab[:, 1], tab[:, 2], tab[:, 3]
+
+
+def test_friction_switching_inside_a_period_is_not_read_as_damping() -> None:
+    # Coulomb friction alone and the true velocities, at 1 kHz: the one model error left is
+    # where inside the period of a reversal the friction switches. Its force's integral and
+    # first moment there are both unknown (an input impulse and a position step per event);
+    # with the integral alone the fine pole came out 2.80 [2.61, 2.99] vs 4.458 1/s
+    fine = StagePerturbationConfig(friction=FrictionConfig(coulomb=0.02, viscous=KV))
+    pert = dataclasses.replace(PLANT.perturbation, fine=fine)
+    plant = dataclasses.replace(PLANT, perturbation=pert, encoder=EncoderConfig())
+    exc = ExcitationConfig(seed=1, fine_bandwidth_rad_s=200.0, horizon_periods=1)
+    t, y, v, u = _lockstep_record(plant, exc, 1000.0)
+    lo, hi = _windows(exc)["fine"]
+    sel = (t >= lo) & (t < hi)
+    f = fit_stage("fine", y[sel], u[sel], 1e-3, v=v[sel], segment_s=0.05, harmonics=0)
+    np.testing.assert_allclose([f.a, f.b, f.coulomb], [_a_eff(TRUE.fine), 49.16, 0.02], rtol=1e-3)
+    assert f.residual_rms_m < 1e-10  # no measurement noise: what is left is the model's
+
+
+def test_the_pole_interval_widens_with_the_position_quantum_and_holds_the_truth() -> None:
+    # what a coarser encoder costs: the fine pole's interval at 1 kHz with 10 nm and 100 nm
+    widths = {}
+    for res in (1e-8, 1e-7):
+        plant = dataclasses.replace(PLANT, encoder=EncoderConfig(resolution_m=res))
+        for seed in (1, 2):  # both signs of the doublets
+            exc = ExcitationConfig(seed=seed, fine_bandwidth_rad_s=200.0, horizon_periods=1)
+            run = simulate_excitation(plant, DualStageModel(), exc, 1000.0)
+            f = identify_run(run, windows=_windows(exc), max_delay=0).fine
+            lo, hi = f.a_ci95
+            assert lo <= _a_eff(TRUE.fine) <= hi, (res, seed, lo, hi)
+            assert f.b_ci95[0] <= TRUE.fine.b <= f.b_ci95[1], (res, seed, f.b_ci95)
+            widths.setdefault(res, []).append(hi - lo)
+    assert min(widths[1e-7]) > 3.0 * max(widths[1e-8])
 
 
 # 1 kHz: what the realtime layout holds (core.layouts). The doublets' steps are 6 periods there,
 # so a stop-and-go at an input step (the next doublet of the other sign) would be a reversal pair
-# within a period or two that the positions cannot place: the friction sign wrong there read as
-# damping (fine a 10-17 vs 4.46 1/s, the truth outside the interval in 2 of 3 records). One sign
-# for all the doublets of an experiment removes those stops.
+# within a period or two that the positions cannot place. One sign for all the doublets of an
+# experiment removes those stops. The fine stage's 10 Hz disturbance is below the 50 ms
+# segments' rate: found by the RSS scan (a spectrum of the residual sees only its ~30 Hz leak).
 def _loop_1khz(seed: int) -> LoopModel:
     return LoopModel(jitter_periods=1, late_tick_probability=0.05, late_tick_periods=3, seed=seed)
 
@@ -129,22 +184,18 @@ def test_at_1khz_the_fine_intervals_contain_the_truth(
         f = fit.fine
         assert abs(f.b / TRUE.fine.b - 1.0) < 0.05, (key, f.b)
         truth = {"a": _a_eff(TRUE.fine), "b": TRUE.fine.b, "coulomb": FRICTION["fine"]}
-        if key[0] == "realtime":
-            # not the pole: with the realtime loop's late ticks its estimate stays biased high
-            # (friction at the reversals read as damping) and its interval held the truth in 6
-            # of 10 other loop seeds (docs/hardware.md "Bring-up": the open gap)
-            del truth["a"]
         for name, value in truth.items():
             lo, hi = getattr(f, f"{name}_ci95")
             assert lo <= value <= hi, (key, name, lo, value, hi)
         lo, hi = f.a_ci95
-        # wide (the pole is not pinned), but not beyond what these records give (measured
-        # widths 2.6-21 1/s): an interval that holds the truth only by being wider fails here
-        assert hi - lo < 5.0 * _a_eff(TRUE.fine), (key, lo, hi)
-        assert abs(f.coulomb / FRICTION["fine"] - 1.0) < 0.15, (key, f.coulomb)
+        # pinned (widths 0.04-1.6 1/s over 30 loop seeds): an interval that holds the truth
+        # only by being wide fails here
+        assert hi - lo < 0.5 * _a_eff(TRUE.fine), (key, lo, hi)
+        assert f.disturbance_hz and f.disturbance_hz[0] == pytest.approx(10.0, abs=0.01), key
         c = fit.coarse
         assert abs(c.b / TRUE.coarse.b - 1.0) < 0.05 and abs(c.a / TRUE.coarse.a - 1.0) < 0.15
         assert c.a_ci95[0] <= _a_eff(TRUE.coarse) <= c.a_ci95[1], key
+        assert c.b_ci95[0] <= TRUE.coarse.b <= c.b_ci95[1], key
 
 
 def test_the_fine_input_never_flips_where_the_stage_is_at_rest() -> None:

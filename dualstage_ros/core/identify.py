@@ -18,11 +18,17 @@ output-error fit of positions over each segment::
 (``F_n`` the position response to a unit initial velocity, ``R^x`` the response at rest to the
 input sequence ``x``). Friction: ``s_k`` from the velocities (measured, else central differences
 of the positions), fractional where the motion reverses inside the interval; at rest (stuck on
-friction) the input and the velocity of the interval are zeroed; every reversal, stop or start
-gets an unknown input impulse (where inside the interval friction switches is known only
-roughly, and the error would persist to the segment's end). Optional terms: the strongest
-periodic disturbance (a sine/cosine pair at the frequency found in the residual's spectrum, kept
-if it halves the residual), and per-segment disturbance polynomials (the fine stage: quadratic).
+friction) the input and the velocity of the interval are zeroed. Where inside its interval a
+reversal, stop or start switches the friction is known only roughly, so each such event gets
+two unknowns of its segment: an input impulse in the interval and a position step after it (the
+force's integral and first moment there; with the integral alone the error, ~``b F_c h^2``,
+0.2 um at 1 kHz, persists to the segment's end and is read as damping). The signs are then
+taken again from the fitted model's own velocity at every period (late ticks included; the
+reversals placed on the model's arc) with the rest found from the positions kept, and the model
+refitted until they no longer change (at most 3 times). Optional terms: the strongest periodic
+input disturbance (a sine/cosine pair, located by the residual of the whole model with it over
+a frequency grid up to 20 / segment, kept if it halves the residual; its frequency refined with
+``a``), and per-segment disturbance polynomials (the fine stage: quadratic).
 For a fixed ``a`` it is linear in everything else: the nuisance columns are projected out per
 segment and the rest solved by least squares; ``a`` minimizes the residual over a grid then a
 golden-section search (variable projection). ``d`` is the integer delay with the smallest
@@ -44,8 +50,9 @@ Student-t quantile at ``S - 1`` degrees of freedom; ``c`` and ``F_c`` by the del
 The record is also fitted in ``K <= 6`` contiguous blocks (``a`` included); where their spread,
 ``t_{K-1} sd / sqrt(K)``, is wider (model error that varies along the record), it sets the
 interval.
-Where the record cannot pin a parameter (the fine stage's ``a``: within its stroke the damping
-term is a per cent of the inertial one) the interval is wide and says so.
+Where the record cannot pin a parameter the interval is wide and says so (the fine stage's ``a``,
+whose damping term within the stroke is a per cent of the inertial one: +-1 % with a 10 nm
+encoder, +-8 % with 100 nm).
 
 :func:`identify` refuses (:class:`ExcitationError`, naming the stage and what is missing) a
 record that does not excite a stage: too few samples, a constant input, a motion below the
@@ -237,27 +244,11 @@ class _Problem:
         sig = sig[0]
         self.mov = mov
         tl = (np.arange(seg_len) - 0.5 * seg_len) * dt
-        cols_w: list[FloatArray] = []
-        nuis = 1  # the v0 column (the y0 column is added after the recursion)
-        cols_w.append(np.zeros((s, seg_len)))  # v0: no input, unit initial velocity
-        for o in range(disturbance_order + 1):
-            cols_w.append(mov * (tl[None, :] / (seg_len * dt)) ** o)
-            nuis += 1
-        self.n_nuis = nuis + 1
-        cols_w.append(mov * u[:n].reshape(s_all, seg_len)[keep])
-        if disturbance_order < 0:
-            cols_w.append(mov.copy())
-        tk = (t0 + np.arange(n) * dt).reshape(s_all, seg_len)[keep]
-        for f in freqs_hz:
-            cols_w.append(mov * np.sin(2.0 * math.pi * f * tk))
-            cols_w.append(mov * np.cos(2.0 * math.pi * f * tk))
-        if coulomb:
-            cols_w.append(-sig[:n].reshape(s_all, seg_len)[keep])
-        self.i_offset = 1 if disturbance_order < 0 else -1
-        self.i_coulomb = len(cols_w) - nuis - 1
-        # an unknown input impulse at every reversal / stop / start: where inside the interval
-        # the friction switches is known only roughly, and its error would otherwise persist
-        # as a velocity error to the segment's end
+        # every reversal / stop / start gets two unknowns of its segment: an input impulse in
+        # its interval and a position step after it. Where inside the interval the friction
+        # switches is known only roughly; the force's integral and its first moment there are
+        # then both unknown (a constant input matches only one: the other leaves a position
+        # error ~ b F_c h^2 tau (1 - tau), 0.2 um at 1 kHz, to the segment's end)
         ev = np.flatnonzero(events[:n])
         ev = ev[ev % seg_len != seg_len - 1]  # the last interval has no effect in its segment
         new_of = np.full(s_all, -1, dtype=np.int64)
@@ -270,12 +261,36 @@ class _Problem:
         seen = (ev % seg_len) < last_obs[ev_seg]
         ev, ev_seg = ev[seen], ev_seg[seen]
         self.n_events = int(ev.size)
-        w = np.stack(cols_w, axis=2)  # (S, L, m0)
-        if ev.size:
-            imp = np.zeros((s, seg_len, ev.size))
-            imp[ev_seg, ev % seg_len, np.arange(ev.size)] = 1.0
-            w = np.concatenate([w, imp], axis=2)
-        self.w = w  # (S, L, m)
+        counts = np.bincount(ev_seg, minlength=s) if ev.size else np.zeros(s, dtype=np.int64)
+        e_max = int(np.max(counts)) if s else 0
+        slot = np.arange(ev.size) - np.concatenate([[0], np.cumsum(counts)[:-1]])[ev_seg]
+        imp = np.zeros((s, seg_len, e_max))
+        imp[ev_seg, ev % seg_len, slot] = 1.0
+        steps = np.zeros((s, seg_len, e_max))
+        steps[ev_seg, ev % seg_len, slot] = 1.0
+        steps = np.cumsum(steps, axis=1) - steps  # 1 from the sample after the event on
+        self._steps = steps  # position columns, independent of a
+        cols_w: list[FloatArray] = []
+        cols_w.append(np.zeros((s, seg_len)))  # v0: no input, unit initial velocity
+        for o in range(disturbance_order + 1):
+            cols_w.append(mov * (tl[None, :] / (seg_len * dt)) ** o)
+        cols_w.extend(np.moveaxis(imp, 2, 0))
+        self._n_w_nuis = len(cols_w)
+        self.n_nuis = 1 + self._n_w_nuis + e_max  # y0, the input-space ones, the steps
+        cols_w.append(mov * u[:n].reshape(s_all, seg_len)[keep])
+        if disturbance_order < 0:
+            cols_w.append(mov.copy())
+        tk = (t0 + np.arange(n) * dt).reshape(s_all, seg_len)[keep]
+        self._tk = tk
+        for f in freqs_hz:
+            cols_w.append(mov * np.sin(2.0 * math.pi * f * tk))
+            cols_w.append(mov * np.cos(2.0 * math.pi * f * tk))
+        if coulomb:
+            cols_w.append(-sig[:n].reshape(s_all, seg_len)[keep])
+        self.i_offset = 1 if disturbance_order < 0 else -1
+        self.i_coulomb = len(cols_w) - self._n_w_nuis - 1
+        self.w = np.stack(cols_w, axis=2)  # (S, L, m)
+        self.nuis_rank = s * self.n_nuis  # the nuisance columns' rank (set by design())
         # R(n): the sample after the last reset (m_k = 0, k + 1 <= n), 0 if none
         k_idx = np.arange(seg_len)
         reset_next = np.where(mov == 0.0, k_idx[None, :] + 1, 0)  # (S, L): k + 1 at resets
@@ -294,28 +309,108 @@ class _Problem:
         ``C_n = sum_{j<n} g w_j E^-(j+1)`` and ``R`` the sample after the last reset (segments
         are short enough, ``|a| L dt <= 50``, for the scaling to stay well within range).
         """
-        _e, g, h = _zoh(a, self.dt)
+        _v, dy = self._recursion(a)
         s, n_len, m = self.w.shape
-        w, mov = self.w, self.mov
+        k = self._n_w_nuis
+        e = self._steps.shape[2]
+        out = np.empty((s, n_len, 1 + m + e))  # y0, input-space nuisance, steps, global
+        out[:, :, 0] = 1.0
+        out[:, 0, 1 : 1 + k] = 0.0
+        out[:, 1:, 1 : 1 + k] = np.cumsum(dy[:, :-1, :k], axis=1)
+        out[:, :, 1 + k : 1 + k + e] = self._steps
+        out[:, 0, 1 + k + e :] = 0.0
+        out[:, 1:, 1 + k + e :] = np.cumsum(dy[:, :-1, k:], axis=1)
+        return out
+
+    def _recursion(self, a: float, w: FloatArray | None = None) -> tuple[FloatArray, FloatArray]:
+        """Velocities at the samples and position increments (S, L, m) per input column
+        (``w``: other input columns than the problem's, without an initial velocity)."""
+        _e, g, h = _zoh(a, self.dt)
+        own = w is None
+        w = self.w if w is None else w
+        s, n_len, m = w.shape
+        mov = self.mov
         n = np.arange(n_len, dtype=np.float64)
         ln_e = -a * self.dt
         cs = np.zeros((s, n_len, m))
         cs[:, 1:, :] = np.cumsum((g * w * np.exp(-ln_e * (n + 1.0))[None, :, None])[:, :-1, :], 1)
         c_r = np.take_along_axis(cs, self._reset_at[:, :, None], axis=1)
         v = np.exp(ln_e * n)[None, :, None] * (cs - c_r)
-        v += (np.exp(ln_e * n)[None, :, None] * self._before_reset[:, :, None]) * self.v0
+        if own:
+            v += (np.exp(ln_e * n)[None, :, None] * self._before_reset[:, :, None]) * self.v0
         dy = mov[:, :, None] * (g * v + h * w)
-        out = np.empty((s, n_len, m + 1))
-        out[:, :, 0] = 1.0
-        out[:, 0, 1:] = 0.0
-        out[:, 1:, 1:] = np.cumsum(dy[:, :-1, :], axis=1)
+        return v, dy
+
+    def line_rss(self, a: float, freqs_hz: FloatArray, chunk: int = 64) -> FloatArray:
+        """RSS at ``a`` with one more line (a sine/cosine input pair) at each of ``freqs_hz``
+        (the problem's other columns refitted: the projected pair's gain on the residual)."""
+        xp, _yp = self.design(a)
+        q = self._q
+        sc, n_len, m = xp.shape
+        rss0, _theta, r = self.solve(a)
+        qx, _ = np.linalg.qr(xp.reshape(-1, m))  # the global columns' span (all segments)
+        rv = r.reshape(-1)
+        fr = np.asarray(freqs_hz, dtype=np.float64)
+        out = np.empty(fr.size)
+        for i0 in range(0, fr.size, chunk):
+            f = fr[i0 : i0 + chunk]
+            ph = 2.0 * math.pi * self._tk[:, :, None] * f[None, None, :]
+            w2 = np.concatenate([np.sin(ph), np.cos(ph)], axis=2) * self.mov[:, :, None]
+            _v, dy = self._recursion(a, w2)
+            x2 = np.zeros_like(w2)
+            x2[:, 1:, :] = np.cumsum(dy[:, :-1, :], axis=1)
+            x2 *= self.obs[:, :, None]
+            x2 -= q @ (np.swapaxes(q, 1, 2) @ x2)
+            x2f = x2.reshape(sc * n_len, -1)
+            x2f -= qx @ (qx.T @ x2f)
+            k = f.size
+            xs, xc = x2f[:, :k], x2f[:, k:]
+            g = np.stack([xs.T @ rv, xc.T @ rv], axis=1)  # (k, 2)
+            gram = np.empty((k, 2, 2))
+            gram[:, 0, 0] = np.sum(xs * xs, axis=0)
+            gram[:, 1, 1] = np.sum(xc * xc, axis=0)
+            gram[:, 0, 1] = gram[:, 1, 0] = np.sum(xs * xc, axis=0)
+            det = gram[:, 0, 0] * gram[:, 1, 1] - gram[:, 0, 1] ** 2
+            ok = det > 1e-12 * np.maximum(gram[:, 0, 0] * gram[:, 1, 1], 1e-300)
+            num = (
+                gram[:, 1, 1] * g[:, 0] ** 2
+                - 2.0 * gram[:, 0, 1] * g[:, 0] * g[:, 1]
+                + gram[:, 0, 0] * g[:, 1] ** 2
+            )
+            out[i0 : i0 + k] = rss0 - np.where(ok, num / np.where(ok, det, 1.0), 0.0)
+        return out
+
+    def nuisance(self, a: float, theta: FloatArray) -> FloatArray:
+        """Each segment's nuisance parameters (S, n_nuis) at ``a`` and ``theta``."""
+        x = self.responses(a)
+        kz = self.n_nuis
+        z = x[:, :, :kz] * self.obs[:, :, None]
+        rest = (self.y - x[:, :, kz:] @ theta) * self.obs
+        return np.stack([np.linalg.lstsq(z[i], rest[i], rcond=None)[0] for i in range(z.shape[0])])
+
+    def velocities(self, a: float, theta: FloatArray, gam: FloatArray) -> FloatArray:
+        """The model's velocity [m/s] at every period of the segments in use (S, L)."""
+        v, _dy = self._recursion(a)
+        k = self._n_w_nuis
+        coef = np.concatenate(
+            [gam[:, 1 : 1 + k], np.broadcast_to(theta, (gam.shape[0], theta.shape[0]))], axis=1
+        )
+        out: FloatArray = np.einsum("slm,sm->sl", v, coef)
         return out
 
     def design(self, a: float) -> tuple[FloatArray, FloatArray]:
         """Projected global regressors (S, L, p) and projected positions (S, L)."""
         x = self.responses(a) * self.obs[:, :, None]  # no row where there is no sample
         kz = self.n_nuis
-        q, _ = np.linalg.qr(x[:, :, :kz])  # (S, L, kz), batched
+        # an orthonormal basis of each segment's nuisance columns (SVD of the unit-norm
+        # columns: an event column may be empty or repeat another, e.g. a stop into rest)
+        z = x[:, :, :kz]
+        nz = np.sqrt(np.sum(z * z, axis=1, keepdims=True))
+        uz, sv, _vt = np.linalg.svd(z / np.where(nz > 0.0, nz, 1.0), full_matrices=False)
+        keep = sv > 1e-9 * np.max(sv, axis=1, keepdims=True)
+        q = uz * keep[:, None, :]  # (S, L, kz), batched
+        self._q = q
+        self.nuis_rank = int(np.sum(keep))
         xg = x[:, :, kz:]
         xp = xg - q @ (np.swapaxes(q, 1, 2) @ xg)
         yv = (self.y * self.obs)[:, :, None]
@@ -356,39 +451,6 @@ def _golden(fun: Any, lo: float, hi: float, iters: int = 40) -> float:
     return 0.5 * (lo + hi)
 
 
-def _peak_frequency(r: FloatArray, dt: float) -> float | None:
-    """Frequency [Hz] of the largest peak of the segment-averaged (Hann) spectrum of the
-    residual's second difference (an acceleration: a periodic disturbance shows as a line)."""
-    r = np.diff(r, 2, axis=1)
-    _s, n = r.shape
-    if n < 16:
-        return None
-    win = np.hanning(n)
-    spec = np.mean(np.abs(np.fft.rfft(r * win[None, :], n=8 * n, axis=1)) ** 2, axis=0)
-    freqs = np.fft.rfftfreq(8 * n, dt)
-    lo = 8  # skip the bins the per-segment projection empties (< ~1 / segment length)
-    if spec.shape[0] <= lo + 1:
-        return None
-    hi = int(np.searchsorted(freqs, 0.1 / dt))  # up to a tenth of the sample rate
-    if hi <= lo + 1:
-        return None
-    k = lo + int(np.argmax(spec[lo:hi]))
-    return float(freqs[k])
-
-
-def _fill_rows(r: FloatArray, obs: FloatArray) -> FloatArray:
-    """``r`` (S, L) with the entries where ``obs`` is 0 interpolated along each row."""
-    if bool(np.all(obs > 0.0)):
-        return r
-    out = r.copy()
-    cols = np.arange(r.shape[1])
-    for i in range(r.shape[0]):
-        ok = obs[i] > 0.0
-        if np.any(ok) and not np.all(ok):
-            out[i, ~ok] = np.interp(cols[~ok], cols[ok], r[i, ok])
-    return out
-
-
 def _a_grid(dt: float, seg_s: float) -> FloatArray:
     a_max = min(2000.0, 50.0 / seg_s, 0.5 / dt)
     pos = np.geomspace(0.05, a_max, 18)
@@ -396,8 +458,24 @@ def _a_grid(dt: float, seg_s: float) -> FloatArray:
     return np.concatenate([neg, [0.0], pos])
 
 
+def _sample_velocities(y: FloatArray, v: FloatArray | None, dt: float) -> FloatArray:
+    """Velocities [m/s] at the samples: ``v`` (measured) if given, else central differences
+    of the positions ``y`` (one-sided at the ends)."""
+    if v is not None:
+        return np.asarray(v, dtype=np.float64).copy()
+    vs = np.empty(y.shape[0])
+    vs[1:-1] = (y[2:] - y[:-2]) / (2.0 * dt)
+    vs[0] = (y[1] - y[0]) / dt
+    vs[-1] = (y[-1] - y[-2]) / dt
+    return vs
+
+
 def _motion_signs(
-    y: FloatArray, v: FloatArray | None, dt: float, quantum: float | None = None
+    y: FloatArray,
+    v: FloatArray | None,
+    dt: float,
+    quantum: float | None = None,
+    rest: FloatArray | None = None,
 ) -> FloatArray:
     """Friction sign per interval ``[t_k, t_k+1)``: (3, N) array of ``sigma_k`` (mean
     ``sgn(y')`` over the interval: fractional at a reversal), ``moving_k`` (0 = at rest) and
@@ -406,22 +484,23 @@ def _motion_signs(
     Velocities at the samples: the measured ones, else central differences of the positions.
     A sample is at rest when ``|v| <= 1.5 q / dt`` (``q`` the position step); an interval whose
     two samples have opposite signs reverses at ``tau = |v_k| / (|v_k| + |v_k+1|)`` (linear).
+    ``rest`` (N,), 1 for an interval known to be at rest: both its samples count as at rest
+    (the model's velocities keep the rest found from the positions).
     """
-    n = y.shape[0]
+    vs = _sample_velocities(y, v, dt)
     if v is None:
-        vs = np.empty(n)
-        vs[1:-1] = (y[2:] - y[:-2]) / (2.0 * dt)
-        vs[0] = (y[1] - y[0]) / dt
-        vs[-1] = (y[-1] - y[-2]) / dt
         if quantum is None:
             d = np.diff(y)
             nz = np.abs(d[d != 0.0])
             quantum = float(np.min(nz)) if nz.size else 0.0
         thr = 0.75 * quantum / dt
     else:
-        vs = np.asarray(v, dtype=np.float64)
         thr = 1e-9 * max(float(np.max(np.abs(vs))), 1e-300)
     sk = np.where(np.abs(vs) > thr, np.sign(vs), 0.0)
+    if rest is not None:
+        at_rest = np.asarray(rest, dtype=np.float64) > 0.0
+        sk[at_rest] = 0.0
+        sk[1:][at_rest[:-1]] = 0.0
     s0, s1 = sk, np.concatenate([sk[1:], sk[-1:]])
     v0, v1 = np.abs(vs), np.abs(np.concatenate([vs[1:], vs[-1:]]))
     sig = np.where(s0 != 0.0, s0, s1)  # moving, starting or stopping
@@ -557,52 +636,104 @@ def fit_stage(
         hi = float(grid[min(i + 1, len(grid) - 1)])
         return _golden(lambda a: pr.solve(a)[0], lo, hi, 24) if hi > lo else float(grid[i])
 
-    def problem(freqs: tuple[float, ...], events: bool = True) -> _Problem:
-        mot = sig if events else np.stack([sig[0], sig[1], np.zeros_like(sig[2])])
-        return _Problem(ya, ua, mot, dt, seg_len, disturbance_order, True, freqs, t0, obs, keep)
+    def fit_model(
+        sig: FloatArray, start: tuple[tuple[float, ...], float] | None = None
+    ) -> tuple[_Problem, tuple[float, ...], float]:
+        """The disturbance lines and ``a`` for the friction signs ``sig``: searched, or from
+        ``start`` (lines, a) refined."""
 
-    # periodic disturbances: found on the model without friction-event impulses (these would
-    # absorb part of the line), the strongest first, kept if it halves the residual
-    prob = problem((), events=False)
-    a_hat = fit_a(prob)
-    freqs: tuple[float, ...] = ()
-    for _ in range(harmonics):
-        rss0, _theta0, r0 = prob.solve(a_hat)
-        f0 = _peak_frequency(_fill_rows(r0, prob.obs), dt)
-        if f0 is None:
-            break
-        df = 1.0 / (seg_len * dt)
-        # the RSS lobe of a line is ~1 / record wide: a grid 2x finer, over +-df / 2
-        step = 0.5 / (keep.size * seg_len * dt)
-        n_f = int(min(81, max(9, df / step)))
-        f_grid = np.linspace(max(0.5 * df, f0 - 0.5 * df), f0 + 0.5 * df, n_f)
-        rss_f = [problem((*freqs, float(f)), False).solve(a_hat)[0] for f in f_grid]
-        j = int(np.argmin(rss_f))
-        f_lo, f_hi = float(f_grid[max(j - 1, 0)]), float(f_grid[min(j + 1, n_f - 1)])
+        def problem(freqs: tuple[float, ...]) -> _Problem:
+            return _Problem(ya, ua, sig, dt, seg_len, disturbance_order, True, freqs, t0, obs, keep)
 
-        def rss_f1(f: float, fr: tuple[float, ...] = freqs, a0: float = a_hat) -> float:
-            return problem((*fr, f), False).solve(a0)[0]
+        def near(a: float) -> tuple[float, float] | None:
+            return (0.5 * a - 1.0, 2.0 * a + 1.0) if a > 0 else None
 
-        f_best = _golden(rss_f1, f_lo, f_hi, 16)
-        cand = problem((*freqs, f_best), False)
-        a_c = fit_a(cand)
-        if cand.solve(a_c)[0] > 0.5 * rss0:
-            break
-        freqs, prob, a_hat = (*freqs, f_best), cand, a_c
-    prob = problem(freqs)
-    if freqs:  # refine the lines with the final model
-        span = 0.5 / (ya.shape[0] * dt)
-        for i_f in range(len(freqs)):
-
-            def rss_at(
-                f: float, i_f: int = i_f, fs: tuple[float, ...] = freqs, a0: float = a_hat
-            ) -> float:
-                return problem((*fs[:i_f], f, *fs[i_f + 1 :])).solve(a0)[0]
-
-            f_new = _golden(rss_at, freqs[i_f] - span, freqs[i_f] + span, 12)
-            freqs = (*freqs[:i_f], f_new, *freqs[i_f + 1 :])
+        if start is None:
+            freqs, a_hat = find_lines(problem)
+        else:
+            freqs, a_hat = start
         prob = problem(freqs)
-    a_hat = fit_a(prob, (0.5 * a_hat - 1.0, 2.0 * a_hat + 1.0) if a_hat > 0 else None)
+        a_hat = fit_a(prob, near(a_hat))
+        # the lines refined with the whole model, alternating with a (a line's frequency and
+        # the pole trade off: 0.03 Hz off at 10 Hz left 12 nm of residual and a 30 % off)
+        span = 0.5 / (ya.shape[0] * dt)
+        for _round in range(4 if freqs else 0):
+            for i_f in range(len(freqs)):
+
+                def rss_at(
+                    f: float, i_f: int = i_f, fs: tuple[float, ...] = freqs, a0: float = a_hat
+                ) -> float:
+                    return float(problem((*fs[:i_f], f, *fs[i_f + 1 :])).solve(a0)[0])
+
+                f_new = _golden(rss_at, freqs[i_f] - span, freqs[i_f] + span, 24)
+                freqs = (*freqs[:i_f], f_new, *freqs[i_f + 1 :])
+            prob = problem(freqs)
+            a_new = fit_a(prob, near(a_hat))
+            done = abs(a_new - a_hat) < 1e-3 * max(1.0, abs(a_hat))
+            a_hat = a_new
+            if done:
+                break
+            span *= 0.5
+        return prob, freqs, a_hat
+
+    def find_lines(problem: Any) -> tuple[tuple[float, ...], float]:
+        """Periodic input disturbances, the strongest first, each kept if it halves the
+        residual: located by the RSS of the whole model with one more line, over a grid
+        from 4 / (8 T) to 20 / segment (at most a tenth of the sample rate), ``T`` the span
+        fitted. The RSS lobe of a line is ~1 / T wide, its bottom narrower (0.2 Hz off a 10 Hz
+        line in 0.6 s left more RSS than the line's ~30 Hz leak through 50 ms segments): a grid
+        4x finer than 1 / T, and its three deepest minima refined."""
+        prob = problem(())
+        a_hat = fit_a(prob)
+        freqs: tuple[float, ...] = ()
+        step = 0.25 / (keep.size * seg_len * dt)
+        f_all = np.arange(4.0 * step, min(20.0 / (seg_len * dt), 0.1 / dt), step)
+        for _ in range(harmonics):
+            far = np.all(np.abs(f_all[:, None] - np.array([*freqs, -1e9])[None, :]) > step, 1)
+            f_grid = f_all[far]
+            if f_grid.size < 3:
+                break
+            rss_f = prob.line_rss(a_hat, f_grid)
+            inner = (rss_f[1:-1] <= rss_f[:-2]) & (rss_f[1:-1] <= rss_f[2:])
+            minima = np.concatenate([[0], np.flatnonzero(inner) + 1, [f_grid.size - 1]])
+            minima = minima[np.argsort(rss_f[minima])][:3]
+
+            def rss_f1(f: float, fr: tuple[float, ...] = freqs, a0: float = a_hat) -> float:
+                return float(problem((*fr, f)).solve(a0)[0])
+
+            cands = []
+            for j in minima:
+                f_j = float(f_grid[j])
+                f_r = _golden(rss_f1, max(f_j - step, 0.5 * step), f_j + step, 10)
+                cands.append((rss_f1(f_r), f_r))
+            f_best = min(cands)[1]
+            cand = problem((*freqs, f_best))
+            a_c = fit_a(cand)
+            if cand.solve(a_c)[0] > 0.5 * prob.solve(a_hat)[0]:
+                break
+            freqs, prob, a_hat = (*freqs, f_best), cand, a_c
+        return freqs, a_hat
+
+    prob, freqs, a_hat = fit_model(sig)
+
+    # friction signs from the model's own velocity (every period, late ticks included; the
+    # reversals placed on the model's arc, not on central differences of the positions), the
+    # rest found from the positions kept; refitted until the signs no longer change
+    rest_iv = 1.0 - sig[1]
+    v_pos = _sample_velocities(ya, va, dt)
+    for _pass in range(3):
+        _rss, theta_p, _res_p = prob.solve(a_hat)
+        vm = v_pos.copy()
+        v_seg = prob.velocities(a_hat, theta_p, prob.nuisance(a_hat, theta_p))
+        k_seg = prob.seg_index[:, None] * seg_len + np.arange(seg_len)[None, :]
+        vm[k_seg.reshape(-1)] = v_seg.reshape(-1)
+        sig_m = _motion_signs(ya, vm, dt, rest=rest_iv)
+        if np.array_equal(sig_m[2], sig[2]) and np.allclose(sig_m[0], sig[0], atol=0.02):
+            break
+        sig = sig_m
+
+        prob, freqs, a_hat = fit_model(sig, (freqs, a_hat))
+
     rss_hat, theta, r = prob.solve(a_hat)
     xp, yp = prob.design(a_hat)
     da = 1e-4 * max(1.0, abs(a_hat))
@@ -616,7 +747,7 @@ def fit_stage(
         inv = np.linalg.inv(jtj)
     except np.linalg.LinAlgError as exc:
         raise ExcitationError(f"{name} stage: the parameters are not identifiable ({exc})") from exc
-    dof = prob.n_obs - s_cnt * prob.n_nuis - p
+    dof = prob.n_obs - prob.nuis_rank - p
     cov_cl = rss_hat / max(dof, 1) * inv
     g_s = np.einsum("slp,sl->sp", jac, r)  # per-segment score
     cov_rob = inv @ (g_s.T @ g_s) @ inv * (s_cnt / (s_cnt - 1.0))
@@ -641,14 +772,7 @@ def fit_stage(
     x = prob.responses(a_hat)
     kz = prob.n_nuis
     z = x[:, :, :kz]
-    rest = prob.y - x[:, :, kz:] @ theta
-    ob = prob.obs
-    gam = np.stack(
-        [
-            np.linalg.lstsq(z[i] * ob[i, :, None], rest[i] * ob[i], rcond=None)[0]
-            for i in range(s_cnt)
-        ]
-    )
+    gam = prob.nuisance(a_hat, theta)
     y_model = (x[:, :, kz:] @ theta + np.einsum("slk,sk->sl", z, gam)).reshape(-1)
     ic, io = prob.i_coulomb, prob.i_offset
     est = [a_hat, b, float(theta[ic]) / b]
