@@ -258,6 +258,7 @@ def test_fine_stage_at_its_stroke_limit_is_clipped_and_recovers(
     )
     assert float(probe.diag_values("/stage_simulator")["stroke_use"]) >= 0.999
     # the observer did not wind up: its fine estimate is bounded and back near the truth (0)
+    probe.spin_until(lambda: len(probe.internals) > 50, 10.0, "controller_state samples")
     psi2 = np.array(probe.internal("psi_hat2"))
     assert np.max(np.abs(psi2)) < 2.0, f"observer wound up: max |psi_hat2| {np.max(np.abs(psi2))}"
     assert abs(psi2[-1]) < 0.02, psi2[-1]

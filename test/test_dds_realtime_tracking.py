@@ -102,6 +102,51 @@ def _check_held_at_rest(out: Path) -> None:
     assert np.max(np.abs(pos[:, 1])) < cfg.plant.fine_stroke_m
 
 
+def _controller_watchdog_trips(bag: Path) -> tuple[int, int]:
+    """The controller's measurement-watchdog expirations on the bag's /diagnostics, and the
+    safe-stop latches (level ERROR) on its /safe_stop."""
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    trips = latches = 0
+    with AnyReader([bag], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
+        conns = [c for c in reader.connections if c.topic in ("/diagnostics", "/safe_stop")]
+        for conn, _t, raw in reader.messages(connections=conns):
+            msg = reader.deserialize(raw, conn.msgtype)
+            if conn.topic == "/safe_stop":
+                lvl = msg.level
+                latches += (
+                    int.from_bytes(lvl, "little") == 2 if isinstance(lvl, bytes) else lvl == 2
+                )
+                continue
+            for st in msg.status:
+                if "pcsmc_controller" in st.name:
+                    for kv in st.values:
+                        if kv.key == "watchdog_trips":
+                            trips = max(trips, int(kv.value))
+    return trips, latches
+
+
+def _check_broken_loop(out: Path, data: object, trips: int, latches: int, max_gap: int) -> None:
+    """A run whose loop broke (the controller's watchdog zeroed the command and restarted it):
+    the fine stage stays off its stops, the end point inside the travel, and unless a safe stop
+    latched the move still ends within the following-error window of its target."""
+    from dualstage_ros.config import load_sim_config
+
+    cfg = load_sim_config(out / "config.yaml")
+    y, y2, e = data.y, data.y2, data.error  # type: ignore[attr-defined]
+    print(
+        f"the loop broke: controller watchdog trips {trips}, largest sample gap {max_gap} "
+        f"periods, safe-stop latches {latches}; final |e| {abs(float(e[-1])):.3e} m, "
+        f"max |y2| {float(np.max(np.abs(y2))):.3e} m"
+    )
+    assert float(np.max(np.abs(y2))) < cfg.plant.fine_stroke_m, "fine stage on its stop"
+    travel = cfg.limits.travel
+    assert travel.min_m <= float(np.min(y)) and float(np.max(y)) <= travel.max_m
+    if not latches:
+        assert abs(float(e[-1])) < cfg.limits.following_error.rest_m
+
+
 def _check_against_replay(out: Path, metrics: dict[str, float], rate_hz: float) -> None:
     import dataclasses
     import math
@@ -192,6 +237,14 @@ def _check_against_replay(out: Path, metrics: dict[str, float], rate_hz: float) 
         f"unanswered {unanswered}, skipped periods {gaps}; bag: misses "
         f"{metrics['deadline_misses']}, overruns {metrics['overruns']}; armed {armed}"
     )
+    trips, latches = _controller_watchdog_trips(out / "bag")
+    if trips:
+        # the stage's samples stopped reaching the controller for watchdog_periods (a vCPU
+        # stall: seen once here, 20 ms at 500 Hz): the command was zeroed and the controller
+        # restarted where the stage was. A broken loop, which the replay does not model: the
+        # run is held to what the safety design promises instead
+        _check_broken_loop(out, data, trips, latches, int(np.max(np.diff(k))))
+        return
     # the loop ran against the planned reference (an outage of the loop would have re-planned
     # it from the measured state: the prediction does not hold then, and the loop was broken)
     replanned = float(np.max(np.abs(data.yr - rep.yr)))
