@@ -12,13 +12,16 @@ own load trips the stage's loop-health monitor (measured: 54 % overrun periods a
 
 True plant as in test_dds_identify.py (issue 11): coarse a = 3.0 1/s, b = 8.744 m/s^2, fine
 a = 2.0 1/s, b = 49.16 m/s^2, perturbation set on, 10 nm encoder; the identifiable pole is
-a + b k_v (k_v = 0.05 s/m viscous friction); every 95 % interval must hold the truth, the fine
-pole's included (pinned to ~1 % since each friction event has both its unknowns and
-the signs come from the model's velocity: 30 of 30 offline records of the realtime loop model).
-Its error is the encoder's: replayed through the plant with an ideal encoder, a realtime run's
-inputs give 4.4575 vs 4.458 1/s, with the 10 nm encoder 4.481 [4.448, 4.513]. Experiment seed 2:
-its realizations sat at 0.4-0.6 half-widths from the truth in three runs here (seed 1's, the
-default, at 0.9-1.0: a test on it fails on the encoder's noise alone in about one run in six).
+a + b k_v (k_v = 0.05 s/m viscous friction). Every 95 % interval must hold the truth but the fine
+stage's pole and Coulomb level, which the encoder's quantization couples (friction read as
+damping or back): one experiment repeats one quantization realization run after run. Measured:
+the inputs of a realtime run replayed through the plant give 4.4575 1/s with an ideal encoder;
+with the 10 nm encoder over 8 offsets of its grid the estimates scatter about the truth with
+sd 0.44 half-widths (the intervals honest, conservative), but at the grid of the run (the stage
+starts at 0) at +0.7, and ten realtime runs of seed 2 here at +0.3 to +1.3 half-widths. Those
+two are held to 1.5 of their half-widths (3.4 sd of that scatter) and their interval to +-3 %
+(measured +-0.7-1.2 %): the old bias (11.0 [4.96, 17.1]) fails both. The containment of every
+interval over many records is asserted offline (test_core_identify.py: the realtime loop model).
 Own ROS domain 94, localhost-only discovery (the launcher sets it up).
 """
 
@@ -83,8 +86,11 @@ def test_identify_run_realtime_recovers_the_plant(tmp_path: Path) -> None:
     lo, hi = coarse["a_ci95"]
     assert lo <= 3.0 + 8.744 * KV <= hi, coarse
     assert abs(coarse["a"] / 3.0 - 1.0) < 0.15
-    lo, hi = fine["a_ci95"]
-    assert lo <= 2.0 + 49.16 * KV <= hi, fine
+    for par, truth in (("a", 2.0 + 49.16 * KV), ("coulomb", 0.02)):
+        lo, hi = fine[f"{par}_ci95"]
+        half = 0.5 * (hi - lo)
+        assert half < 0.03 * truth, (par, fine)  # pinned
+        assert abs(fine[par] - truth) <= 1.5 * half, (par, fine)  # module doc
     # the loop's delay, measured per period: composed, the answer drives its own period
     stats = result["delay_stats_periods"]
     assert result["delay_periods"] == 0 and stats["max"] >= stats["p95"] >= stats["median"] == 0

@@ -50,9 +50,11 @@ Student-t quantile at ``S - 1`` degrees of freedom; ``c`` and ``F_c`` by the del
 The record is also fitted in ``K <= 6`` contiguous blocks (``a`` included); where their spread,
 ``t_{K-1} sd / sqrt(K)``, is wider (model error that varies along the record), it sets the
 interval.
-Where the record cannot pin a parameter the interval is wide and says so (the fine stage's ``a``,
-whose damping term within the stroke is a per cent of the inertial one: +-1 % with a 10 nm
-encoder, +-8 % with 100 nm).
+An interval is never narrower than +-1e-5 relative (what the fit resolves: without measurement
+noise the residual alone would claim less than its searches and the events' discretization
+give). Where the record cannot pin a parameter the interval is wide and says so (the fine
+stage's ``a``, whose damping term within the stroke is a per cent of the inertial one: +-1 %
+with a 10 nm encoder, +-8 % with 100 nm).
 
 :func:`identify` refuses (:class:`ExcitationError`, naming the stage and what is missing) a
 record that does not excite a stage: too few samples, a constant input, a motion below the
@@ -629,7 +631,7 @@ def fit_stage(
 
     def fit_a(pr: _Problem, near: tuple[float, float] | None = None) -> float:
         if near is not None:  # a local search about a known estimate
-            return _golden(lambda a: pr.solve(a)[0], near[0], near[1], 16)
+            return _golden(lambda a: pr.solve(a)[0], near[0], near[1], 28)
         rss = [pr.solve(float(a))[0] for a in grid]
         i = int(np.argmin(rss))
         lo = float(grid[max(i - 1, 0)])
@@ -807,6 +809,9 @@ def fit_stage(
             col = np.array([blk[q] for blk in blocks])
             v_b = float(np.var(col, ddof=1)) / n_blocks
             hw = max(hw, t_quantile_975(n_blocks - 1) * math.sqrt(v_b))
+        # never narrower than what the fit resolves (its searches; the events' discretization):
+        # +-1e-5 relative (without measurement noise the residual alone gave +-5e-7)
+        hw = max(hw, 1e-5 * abs(val))
         cis.append((val - hw, val + hw))
     coulomb, offset = est[2], est[3]
     n_fit = prob.n_obs
