@@ -79,16 +79,6 @@ def test_loop_that_cannot_arm_holds_the_stage_at_rest(tmp_path: Path) -> None:
 
 def _stage_trip(bag: Path) -> str | None:
     """The stage's latched e-stop reason on the bag's /diagnostics (None: it never tripped)."""
-    from rosbags.highlevel import AnyReader
-    from rosbags.typesys import Stores, get_typestore
+    from fixtures.bags import node_values
 
-    with AnyReader([bag], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
-        conns = [c for c in reader.connections if c.topic == "/diagnostics"]
-        for conn, _t, raw in reader.messages(connections=conns):
-            for st in reader.deserialize(raw, conn.msgtype).status:
-                if "stage_simulator" not in st.name:
-                    continue
-                for kv in st.values:
-                    if kv.key == "estop" and kv.value:
-                        return str(kv.value)
-    return None
+    return next((v for v in node_values(bag, "stage_simulator", "estop") if v), None)

@@ -104,26 +104,13 @@ def _check_held_at_rest(out: Path) -> None:
 
 def _controller_watchdog_trips(bag: Path) -> tuple[int, int]:
     """The controller's measurement-watchdog expirations on the bag's /diagnostics, and the
-    safe-stop latches (level ERROR) on its /safe_stop."""
-    from rosbags.highlevel import AnyReader
-    from rosbags.typesys import Stores, get_typestore
+    safe-stop latches on its /safe_stop."""
+    from fixtures.bags import bag_statuses, node_values
 
-    trips = latches = 0
-    with AnyReader([bag], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
-        conns = [c for c in reader.connections if c.topic in ("/diagnostics", "/safe_stop")]
-        for conn, _t, raw in reader.messages(connections=conns):
-            msg = reader.deserialize(raw, conn.msgtype)
-            if conn.topic == "/safe_stop":
-                lvl = msg.level
-                latches += (
-                    int.from_bytes(lvl, "little") == 2 if isinstance(lvl, bytes) else lvl == 2
-                )
-                continue
-            for st in msg.status:
-                if "pcsmc_controller" in st.name:
-                    for kv in st.values:
-                        if kv.key == "watchdog_trips":
-                            trips = max(trips, int(kv.value))
+    from dualstage_ros.conversions import safe_stop_from_msg
+
+    trips = max((int(v) for v in node_values(bag, "pcsmc_controller", "watchdog_trips")), default=0)
+    latches = sum(1 for st in bag_statuses(bag, "/safe_stop") if safe_stop_from_msg(st)[1])
     return trips, latches
 
 

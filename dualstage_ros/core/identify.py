@@ -64,6 +64,7 @@ position resolution, or a ``b`` that the record pins only to worse than ``max_b_
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -292,7 +293,6 @@ class _Problem:
         self.i_offset = 1 if disturbance_order < 0 else -1
         self.i_coulomb = len(cols_w) - self._n_w_nuis - 1
         self.w = np.stack(cols_w, axis=2)  # (S, L, m)
-        self.nuis_rank = s * self.n_nuis  # the nuisance columns' rank (set by design())
         # R(n): the sample after the last reset (m_k = 0, k + 1 <= n), 0 if none
         k_idx = np.arange(seg_len)
         reset_next = np.where(mov == 0.0, k_idx[None, :] + 1, 0)  # (S, L): k + 1 at resets
@@ -312,16 +312,12 @@ class _Problem:
         are short enough, ``|a| L dt <= 50``, for the scaling to stay well within range).
         """
         _v, dy = self._recursion(a)
-        s, n_len, m = self.w.shape
+        pos = np.zeros_like(dy)
+        pos[:, 1:, :] = np.cumsum(dy[:, :-1, :], axis=1)
         k = self._n_w_nuis
-        e = self._steps.shape[2]
-        out = np.empty((s, n_len, 1 + m + e))  # y0, input-space nuisance, steps, global
-        out[:, :, 0] = 1.0
-        out[:, 0, 1 : 1 + k] = 0.0
-        out[:, 1:, 1 : 1 + k] = np.cumsum(dy[:, :-1, :k], axis=1)
-        out[:, :, 1 + k : 1 + k + e] = self._steps
-        out[:, 0, 1 + k + e :] = 0.0
-        out[:, 1:, 1 + k + e :] = np.cumsum(dy[:, :-1, k:], axis=1)
+        y0 = np.ones((*dy.shape[:2], 1))
+        # y0, the input-space nuisance, the steps, the global columns
+        out: FloatArray = np.concatenate([y0, pos[:, :, :k], self._steps, pos[:, :, k:]], axis=2)
         return out
 
     def _recursion(self, a: float, w: FloatArray | None = None) -> tuple[FloatArray, FloatArray]:
@@ -346,10 +342,9 @@ class _Problem:
     def line_rss(self, a: float, freqs_hz: FloatArray, chunk: int = 64) -> FloatArray:
         """RSS at ``a`` with one more line (a sine/cosine input pair) at each of ``freqs_hz``
         (the problem's other columns refitted: the projected pair's gain on the residual)."""
-        xp, _yp = self.design(a)
-        q = self._q
+        xp, yp, q, _rank = self.projection(a)
         sc, n_len, m = xp.shape
-        rss0, _theta, r = self.solve(a)
+        rss0, _theta, r = self._fit(xp, yp)
         qx, _ = np.linalg.qr(xp.reshape(-1, m))  # the global columns' span (all segments)
         rv = r.reshape(-1)
         fr = np.asarray(freqs_hz, dtype=np.float64)
@@ -400,28 +395,32 @@ class _Problem:
         out: FloatArray = np.einsum("slm,sm->sl", v, coef)
         return out
 
-    def design(self, a: float) -> tuple[FloatArray, FloatArray]:
-        """Projected global regressors (S, L, p) and projected positions (S, L)."""
+    def projection(self, a: float) -> tuple[FloatArray, FloatArray, FloatArray, int]:
+        """Projected global regressors (S, L, p), projected positions (S, L), the orthonormal
+        basis of each segment's nuisance columns (S, L, kz; zero columns where they are
+        dependent) and the nuisance columns' rank."""
         x = self.responses(a) * self.obs[:, :, None]  # no row where there is no sample
         kz = self.n_nuis
-        # an orthonormal basis of each segment's nuisance columns (SVD of the unit-norm
-        # columns: an event column may be empty or repeat another, e.g. a stop into rest)
+        # SVD of the unit-norm columns: an event column may be empty or repeat another (a stop
+        # into rest)
         z = x[:, :, :kz]
         nz = np.sqrt(np.sum(z * z, axis=1, keepdims=True))
         uz, sv, _vt = np.linalg.svd(z / np.where(nz > 0.0, nz, 1.0), full_matrices=False)
         keep = sv > 1e-9 * np.max(sv, axis=1, keepdims=True)
-        q = uz * keep[:, None, :]  # (S, L, kz), batched
-        self._q = q
-        self.nuis_rank = int(np.sum(keep))
+        q = uz * keep[:, None, :]
         xg = x[:, :, kz:]
         xp = xg - q @ (np.swapaxes(q, 1, 2) @ xg)
         yv = (self.y * self.obs)[:, :, None]
         yp = (yv - q @ (np.swapaxes(q, 1, 2) @ yv))[:, :, 0]
+        return xp, yp, q, int(np.sum(keep))
+
+    def design(self, a: float) -> tuple[FloatArray, FloatArray]:
+        """Projected global regressors (S, L, p) and projected positions (S, L)."""
+        xp, yp, _q, _rank = self.projection(a)
         return xp, yp
 
-    def solve(self, a: float) -> tuple[float, FloatArray, FloatArray]:
-        """RSS, global parameters and the projected residual (S, L) at ``a``."""
-        xp, yp = self.design(a)
+    @staticmethod
+    def _fit(xp: FloatArray, yp: FloatArray) -> tuple[float, FloatArray, FloatArray]:
         m = xp.shape[2]
         xa = xp.reshape(-1, m)
         try:
@@ -430,6 +429,10 @@ class _Problem:
             theta = np.asarray(np.linalg.lstsq(xa, yp.reshape(-1), rcond=None)[0], np.float64)
         r = yp - (xp @ theta)
         return float(np.sum(r * r)), theta, r
+
+    def solve(self, a: float) -> tuple[float, FloatArray, FloatArray]:
+        """RSS, global parameters and the projected residual (S, L) at ``a``."""
+        return self._fit(*self.design(a))
 
     def residual(self, a: float, theta: FloatArray) -> FloatArray:
         xp, yp = self.design(a)
@@ -638,6 +641,9 @@ def fit_stage(
         hi = float(grid[min(i + 1, len(grid) - 1)])
         return _golden(lambda a: pr.solve(a)[0], lo, hi, 24) if hi > lo else float(grid[i])
 
+    def near(a: float) -> tuple[float, float] | None:
+        return (0.5 * a - 1.0, 2.0 * a + 1.0) if a > 0 else None
+
     def fit_model(
         sig: FloatArray, start: tuple[tuple[float, ...], float] | None = None
     ) -> tuple[_Problem, tuple[float, ...], float]:
@@ -647,13 +653,7 @@ def fit_stage(
         def problem(freqs: tuple[float, ...]) -> _Problem:
             return _Problem(ya, ua, sig, dt, seg_len, disturbance_order, True, freqs, t0, obs, keep)
 
-        def near(a: float) -> tuple[float, float] | None:
-            return (0.5 * a - 1.0, 2.0 * a + 1.0) if a > 0 else None
-
-        if start is None:
-            freqs, a_hat = find_lines(problem)
-        else:
-            freqs, a_hat = start
+        freqs, a_hat = find_lines(problem) if start is None else start
         prob = problem(freqs)
         a_hat = fit_a(prob, near(a_hat))
         # the lines refined with the whole model, alternating with a (a line's frequency and
@@ -678,7 +678,9 @@ def fit_stage(
             span *= 0.5
         return prob, freqs, a_hat
 
-    def find_lines(problem: Any) -> tuple[tuple[float, ...], float]:
+    def find_lines(
+        problem: Callable[[tuple[float, ...]], _Problem],
+    ) -> tuple[tuple[float, ...], float]:
         """Periodic input disturbances, the strongest first, each kept if it halves the
         residual: located by the RSS of the whole model with one more line, over a grid
         from 4 / (8 T) to 20 / segment (at most a tenth of the sample rate), ``T`` the span
@@ -736,8 +738,8 @@ def fit_stage(
 
         prob, freqs, a_hat = fit_model(sig, (freqs, a_hat))
 
-    rss_hat, theta, r = prob.solve(a_hat)
-    xp, yp = prob.design(a_hat)
+    xp, yp, _q, nuis_rank = prob.projection(a_hat)
+    rss_hat, theta, r = prob._fit(xp, yp)
     da = 1e-4 * max(1.0, abs(a_hat))
     dr_da = (prob.residual(a_hat + da, theta) - prob.residual(a_hat - da, theta)) / (2 * da)
     s_cnt, l_len, m = xp.shape
@@ -749,7 +751,7 @@ def fit_stage(
         inv = np.linalg.inv(jtj)
     except np.linalg.LinAlgError as exc:
         raise ExcitationError(f"{name} stage: the parameters are not identifiable ({exc})") from exc
-    dof = prob.n_obs - prob.nuis_rank - p
+    dof = prob.n_obs - nuis_rank - p
     cov_cl = rss_hat / max(dof, 1) * inv
     g_s = np.einsum("slp,sl->sp", jac, r)  # per-segment score
     cov_rob = inv @ (g_s.T @ g_s) @ inv * (s_cnt / (s_cnt - 1.0))
