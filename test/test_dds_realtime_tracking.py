@@ -224,17 +224,18 @@ def _check_against_replay(out: Path, metrics: dict[str, float], rate_hz: float) 
         f"unanswered {unanswered}, skipped periods {gaps}; bag: misses "
         f"{metrics['deadline_misses']}, overruns {metrics['overruns']}; armed {armed}"
     )
-    trips, latches = _controller_watchdog_trips(out / "bag")
-    if trips:
-        # the stage's samples stopped reaching the controller for watchdog_periods (a vCPU
-        # stall: seen once here, 20 ms at 500 Hz): the command was zeroed and the controller
-        # restarted where the stage was. A broken loop, which the replay does not model: the
-        # run is held to what the safety design promises instead
-        _check_broken_loop(out, data, trips, latches, int(np.max(np.diff(k))))
-        return
     # the loop ran against the planned reference (an outage of the loop would have re-planned
     # it from the measured state: the prediction does not hold then, and the loop was broken)
     replanned = float(np.max(np.abs(data.yr - rep.yr)))
+    trips, latches = _controller_watchdog_trips(out / "bag")
+    if trips and (dev > tol or replanned > 1e-9):
+        # the stage's samples stopped reaching the controller for watchdog_periods (a vCPU
+        # stall: seen once here, 20 ms at 500 Hz): the command was zeroed and the controller
+        # restarted where the stage was. A broken loop, which the replay does not model: the
+        # run is held to what the safety design promises instead. A trip that did not break
+        # the move (one during the arming: seen here too) leaves every assertion below
+        _check_broken_loop(out, data, trips, latches, int(np.max(np.diff(k))))
+        return
     log_tail = log[-1500:]
     assert replanned <= 1e-9, f"the reference was re-planned ({replanned:.3e} m): {log_tail}"
     assert dev <= tol, f"the run left its timing's prediction: {dev:.3e} m > {tol:.3e} m"
